@@ -1,0 +1,1 @@
+"""One reader per dataset layout; each returns a `FrameStream`."""

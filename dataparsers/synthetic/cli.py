@@ -1,0 +1,52 @@
+"""`nerfvo-synth OUT`: renders the embedded default sequence."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+from rich.console import Console
+from rich.progress import Progress
+
+from dataparsers.synthetic.writer import generate_sequence
+
+
+@dataclass
+class SynthArgs:
+    """Renders a procedural indoor room along a hand-held camera path, in the Replica (NICE-SLAM) layout."""
+
+    out: tyro.conf.Positional[Path]
+    """Folder to write the sequence to (created if missing)."""
+    frames: int = 300
+    """Number of frames."""
+    width: int = 320
+    """Image width in pixels."""
+    height: int = 240
+    """Image height in pixels."""
+    seed: int = 0
+    """Seed of the room's layout, textures and camera path; the same seed gives the same sequence."""
+
+
+def main(args: SynthArgs) -> None:
+    console = Console()
+    start = time.perf_counter()
+    with Progress(console=console, transient=True) as progress:
+        task = progress.add_task("rendering", total=args.frames)
+        generate_sequence(
+            args.out, args.frames, args.width, args.height, args.seed,
+            progress=lambda done, total: progress.update(task, completed=done),
+        )
+    console.print(
+        f"wrote {args.frames} frames of {args.width}x{args.height} (seed {args.seed}) to {args.out} "
+        f"in {time.perf_counter() - start:.1f} s"
+    )
+
+
+def entrypoint() -> None:
+    args = tyro.cli(SynthArgs)
+    try:
+        main(args)
+    except (ValueError, OSError) as err:
+        raise SystemExit(f"nerfvo-synth: {err}") from None

@@ -1,0 +1,129 @@
+"""Ray casting the procedural room (trimesh + embree) and the hand-held camera path."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+from dataparsers.synthetic.scene import RoomScene, sample_texture
+
+
+@dataclass(frozen=True)
+class PinholeCamera:
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    @staticmethod
+    def default(width: int, height: int) -> "PinholeCamera":
+        """A camera of about 58 degrees horizontal field of view, principal point at the image centre."""
+        f = 0.9 * width
+        return PinholeCamera(width, height, f, f, (width - 1) / 2.0, (height - 1) / 2.0)
+
+    def ray_directions_cam(self) -> np.ndarray:
+        """(H*W, 3) unnormalised ray directions with z = 1, OpenCV axes, row-major pixel order."""
+        v, u = np.mgrid[0 : self.height, 0 : self.width].astype(np.float64)
+        x = (u - self.cx) / self.fx
+        y = (v - self.cy) / self.fy
+        return np.stack([x, y, np.ones_like(x)], -1).reshape(-1, 3)
+
+
+def make_intersector(mesh: trimesh.Trimesh):
+    """Embree's intersector where embreex is installed, trimesh's own otherwise (slower, same answers)."""
+    try:
+        from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+        return RayMeshIntersector(mesh)
+    except Exception:  # embreex missing or failing to load
+        from trimesh.ray.ray_triangle import RayMeshIntersector
+
+        return RayMeshIntersector(mesh)
+
+
+def cast_depth(intersector, world_from_cam: np.ndarray, camera: PinholeCamera):
+    """Casts one ray per pixel.
+
+    Returns z-depth (H, W) in metres (0 where nothing is hit), the hit points (N, 3), the hit triangle indices (N,)
+    and the flat pixel indices (N,) of the hits.
+    """
+    dirs_cam = camera.ray_directions_cam()
+    rot, centre = world_from_cam[:3, :3], world_from_cam[:3, 3]
+    dirs_world = dirs_cam @ rot.T
+    norms = np.linalg.norm(dirs_world, axis=1, keepdims=True)
+    origins = np.broadcast_to(centre, dirs_world.shape)
+    locations, index_ray, index_tri = intersector.intersects_location(
+        origins, dirs_world / norms, multiple_hits=False
+    )
+    depth = np.zeros(camera.height * camera.width, np.float64)
+    # z-depth is the hit's coordinate along the camera's optical axis.
+    depth[index_ray] = (locations - centre) @ rot[:, 2]
+    return depth.reshape(camera.height, camera.width), locations, index_tri, index_ray
+
+
+def render_frame(scene: RoomScene, intersector, world_from_cam: np.ndarray, camera: PinholeCamera):
+    """Renders colour (H, W, 3) uint8 RGB and z-depth (H, W) float metres."""
+    depth, points, tri, ray = cast_depth(intersector, world_from_cam, camera)
+    normals = scene.mesh.face_normals[tri]
+    view = points - world_from_cam[:3, 3]
+    flip = np.einsum("ij,ij->i", normals, view) > 0
+    normals = np.where(flip[:, None], -normals, normals)
+    albedo = sample_texture(scene, points, normals, scene.face_material[tri])
+    to_light = scene.light_position - points
+    dist = np.linalg.norm(to_light, axis=1, keepdims=True)
+    lambert = np.clip(np.einsum("ij,ij->i", normals, to_light / dist), 0, 1)[:, None]
+    shade = 0.35 + 0.75 * lambert / (1.0 + 0.08 * dist**2)
+    colour = np.zeros((camera.height * camera.width, 3), np.float32)
+    colour[ray] = albedo * shade
+    rgb = (np.clip(colour, 0, 1) * 255 + 0.5).astype(np.uint8).reshape(camera.height, camera.width, 3)
+    return rgb, depth
+
+
+def look_at_world_from_cam(position: np.ndarray, target: np.ndarray, roll: float = 0.0) -> np.ndarray:
+    """Camera-to-world (4, 4) in OpenCV axes (x right, y down, z forward) in a z-up world."""
+    forward = target - position
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    c, s = np.cos(roll), np.sin(roll)
+    right, down = c * right + s * down, -s * right + c * down
+    pose = np.eye(4)
+    pose[:3, :3] = np.stack([right, down, forward], 1)
+    pose[:3, 3] = position
+    return pose
+
+
+def handheld_path(num_frames: int, seed: int) -> np.ndarray:
+    """(N, 4, 4) world_from_cam poses: a slow arc through the room's middle looking at the walls, plus the small,
+    smooth shake of a hand-held camera (sums of sinusoids with random phases). About 7 mm and 0.5 degrees a frame,
+    as in 7-Scenes."""
+    rng = np.random.default_rng(seed + 1000)
+    t = np.arange(num_frames, dtype=np.float64)
+    omega = 0.007
+    theta0 = rng.uniform(0, 2 * np.pi)
+    centre = np.array([0.2, -0.1, 1.4])
+    theta = theta0 + omega * t
+
+    def shake(amplitude: float) -> np.ndarray:
+        freqs = rng.uniform(0.03, 0.12, 3)
+        phases = rng.uniform(0, 2 * np.pi, 3)
+        return amplitude * sum(np.sin(f * t + p) for f, p in zip(freqs, phases)) / 3.0
+
+    pos = np.stack(
+        [
+            centre[0] + 1.0 * np.cos(theta) + shake(0.03),
+            centre[1] + 0.7 * np.sin(theta) + shake(0.03),
+            centre[2] + 0.12 * np.sin(2.3 * theta) + shake(0.02),
+        ],
+        1,
+    )
+    heading = theta + 0.7 + 0.35 * np.sin(0.011 * t + rng.uniform(0, 6)) + shake(0.03)
+    pitch = -0.18 + 0.12 * np.sin(0.008 * t + rng.uniform(0, 6)) + shake(0.02)
+    look = np.stack([np.cos(heading) * np.cos(pitch), np.sin(heading) * np.cos(pitch), np.sin(pitch)], 1)
+    roll = shake(0.03)
+    return np.stack([look_at_world_from_cam(p, p + d, r) for p, d, r in zip(pos, look, roll)])

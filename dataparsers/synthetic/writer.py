@@ -1,0 +1,54 @@
+"""Writes a synthetic sequence in the Replica (NICE-SLAM) layout."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from dataparsers.synthetic.render import PinholeCamera, handheld_path, make_intersector, render_frame
+from dataparsers.synthetic.scene import build_room
+
+DEPTH_SCALE = 6553.5
+"""Replica's depth PNG scale: uint16 value = metres * 6553.5 (10 m at most)."""
+
+
+def generate_sequence(
+    out: Path, num_frames: int = 300, width: int = 320, height: int = 240, seed: int = 0, progress=None
+) -> Path:
+    """Renders `num_frames` frames to `out` and returns it.
+
+    Layout: results/frame%06d.jpg, results/depth%06d.png (uint16, scale 6553.5), traj.txt (camera-to-world 4x4
+    row-major per line, OpenCV axes), cam.json (width height fx fy cx cy depth_scale), mesh.ply (ground truth).
+    """
+    if num_frames < 1 or width < 8 or height < 8:
+        raise ValueError(f"need at least one frame of 8x8 pixels, got {num_frames} frames of {width}x{height}")
+    out = Path(out)
+    results = out / "results"
+    results.mkdir(parents=True, exist_ok=True)
+    scene = build_room(seed)
+    camera = PinholeCamera.default(width, height)
+    intersector = make_intersector(scene.mesh)
+    poses = handheld_path(num_frames, seed)
+    for i, world_from_cam in enumerate(poses):
+        rgb, depth = render_frame(scene, intersector, world_from_cam, camera)
+        cv2.imwrite(str(results / f"frame{i:06d}.jpg"), rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 95])
+        depth_png = np.clip(depth * DEPTH_SCALE + 0.5, 0, 65535).astype(np.uint16)
+        cv2.imwrite(str(results / f"depth{i:06d}.png"), depth_png)
+        if progress is not None:
+            progress(i + 1, num_frames)
+    np.savetxt(out / "traj.txt", poses.reshape(num_frames, 16), fmt="%.10f")
+    cam = {
+        "width": width,
+        "height": height,
+        "fx": camera.fx,
+        "fy": camera.fy,
+        "cx": camera.cx,
+        "cy": camera.cy,
+        "depth_scale": DEPTH_SCALE,
+    }
+    (out / "cam.json").write_text(json.dumps(cam, indent=2) + "\n")
+    scene.mesh.export(out / "mesh.ply")
+    return out

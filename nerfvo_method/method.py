@@ -1,0 +1,54 @@
+"""The `nerfvo` method's full configuration (the paper's values; `profiles.py` shrinks it on a CPU)."""
+
+from __future__ import annotations
+
+from nerfstudio.cameras.camera_optimizers import CameraOptimizerConfig
+from nerfstudio.configs.base_config import ViewerConfig
+from nerfstudio.engine.optimizers import AdamOptimizerConfig
+from nerfstudio.engine.schedulers import ExponentialDecaySchedulerConfig
+from nerfstudio.plugins.types import MethodSpecification
+
+from nerfvo_method.datamanager import NerfVODataManagerConfig
+from nerfvo_method.model import NerfVOModelConfig
+from nerfvo_method.pipeline import NerfVOPipelineConfig
+from nerfvo_method.trainer import NerfVOTrainerConfig
+
+
+def build_method() -> MethodSpecification:
+    config = NerfVOTrainerConfig(
+        method_name="nerfvo",
+        steps_per_eval_batch=500,
+        steps_per_eval_image=2000,
+        steps_per_save=2000,
+        max_num_iterations=8192,
+        mixed_precision=True,
+        pipeline=NerfVOPipelineConfig(
+            datamanager=NerfVODataManagerConfig(train_num_rays_per_batch=4096, eval_num_rays_per_batch=4096),
+            model=NerfVOModelConfig(
+                eval_num_rays_per_chunk=1 << 15,
+                average_init_density=0.01,
+                # Joint optimisation of the keyframe poses: one SE(3) correction per keyframe.
+                camera_optimizer=CameraOptimizerConfig(mode="SE3"),
+            ),
+        ),
+        optimizers={
+            "proposal_networks": {
+                "optimizer": AdamOptimizerConfig(lr=1e-2, eps=1e-15),
+                "scheduler": ExponentialDecaySchedulerConfig(lr_final=1e-4, max_steps=20000),
+            },
+            "fields": {
+                "optimizer": AdamOptimizerConfig(lr=1e-2, eps=1e-15),
+                "scheduler": ExponentialDecaySchedulerConfig(lr_final=1e-4, max_steps=20000),
+            },
+            "camera_opt": {
+                "optimizer": AdamOptimizerConfig(lr=1e-4, eps=1e-15),
+                "scheduler": ExponentialDecaySchedulerConfig(lr_final=1e-5, max_steps=8192),
+            },
+        },
+        viewer=ViewerConfig(num_rays_per_chunk=1 << 15, websocket_host="127.0.0.1"),
+        vis="viewer",
+    )
+    return MethodSpecification(
+        config=config,
+        description="NeRF-VO: sparse patch visual odometry with a nerfacto map (depth and normal priors)",
+    )

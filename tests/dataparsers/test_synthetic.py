@@ -1,0 +1,69 @@
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import trimesh
+
+from dataparsers.synthetic.render import PinholeCamera, cast_depth, handheld_path, make_intersector
+from dataparsers.synthetic.writer import DEPTH_SCALE, generate_sequence
+
+
+def test_layout_and_depth_agree_with_a_recast_of_the_mesh(tiny_sequence):
+    root = tiny_sequence
+    cam = json.loads((root / "cam.json").read_text())
+    assert set(cam) == {"width", "height", "fx", "fy", "cx", "cy", "depth_scale"}
+    assert cam["depth_scale"] == DEPTH_SCALE
+    poses = np.loadtxt(root / "traj.txt").reshape(-1, 4, 4)
+    assert len(poses) == 12
+    assert len(list((root / "results").glob("frame*.jpg"))) == 12
+    # Rotations orthonormal and right-handed, camera-to-world.
+    for pose in poses:
+        assert np.allclose(pose[:3, :3] @ pose[:3, :3].T, np.eye(3), atol=1e-6)
+        assert np.isclose(np.linalg.det(pose[:3, :3]), 1.0, atol=1e-6)
+    # Re-cast the saved mesh from the saved poses and compare with the saved depth PNGs.
+    mesh = trimesh.load(root / "mesh.ply", force="mesh")
+    camera = PinholeCamera(cam["width"], cam["height"], cam["fx"], cam["fy"], cam["cx"], cam["cy"])
+    intersector = make_intersector(mesh)
+    for i in (0, 5, 11):
+        saved = cv2.imread(str(root / "results" / f"depth{i:06d}.png"), cv2.IMREAD_ANYDEPTH) / cam["depth_scale"]
+        recast, *_ = cast_depth(intersector, poses[i], camera)
+        assert saved.shape == recast.shape
+        assert (saved > 0).mean() > 0.99  # a closed room: every ray hits something
+        err = np.abs(saved - recast)
+        assert np.median(err) < 1e-3
+        assert (err < 0.01).mean() > 0.99
+
+
+def test_depth_is_z_depth_of_a_known_wall():
+    # A camera at the origin of a big box looking along +x sees the wall at x = 5 at z-depth 5 everywhere.
+    box = trimesh.creation.box(extents=[10.0, 10.0, 10.0])
+    box.invert()
+    world_from_cam = np.eye(4)
+    world_from_cam[:3, :3] = np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], float)  # OpenCV: z forward = world +x
+    depth, *_ = cast_depth(make_intersector(box), world_from_cam, PinholeCamera.default(32, 24))
+    assert np.allclose(depth, 5.0, atol=1e-6)
+
+
+def test_deterministic_per_seed_and_textured(tmp_path):
+    a = generate_sequence(tmp_path / "a", num_frames=2, width=48, height=32, seed=7)
+    b = generate_sequence(tmp_path / "b", num_frames=2, width=48, height=32, seed=7)
+    c = generate_sequence(tmp_path / "c", num_frames=2, width=48, height=32, seed=8)
+    read = lambda root: cv2.imread(str(root / "results" / "frame000001.jpg"))  # noqa: E731
+    assert np.array_equal(read(a), read(b))
+    assert np.array_equal(np.loadtxt(a / "traj.txt"), np.loadtxt(b / "traj.txt"))
+    assert not np.array_equal(np.loadtxt(a / "traj.txt"), np.loadtxt(c / "traj.txt"))
+    # Fine texture: plenty of strong gradients (a patch tracker needs structure).
+    grey = cv2.cvtColor(read(a), cv2.COLOR_BGR2GRAY).astype(np.float32)
+    grad = np.hypot(cv2.Sobel(grey, cv2.CV_32F, 1, 0), cv2.Sobel(grey, cv2.CV_32F, 0, 1))
+    assert (grad > 40).mean() > 0.05
+
+
+def test_path_moves_like_a_hand_held_camera():
+    poses = handheld_path(300, seed=0)
+    steps = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
+    assert 0.002 < np.median(steps) < 0.02  # millimetres per frame, as 7-Scenes
+    assert steps.max() < 0.05  # smooth: no jumps
+    z = poses[:, :3, 3][:, 2]
+    assert (z > 1.0).all() and (z < 1.8).all()  # stays at head height inside the room

@@ -1,0 +1,38 @@
+from __future__ import annotations
+
+import numpy as np
+
+from nerfvo_method.conventions import nerfstudio_to_opencv, opencv_to_nerfstudio
+from nerfvo_method.scene_transform import SceneTransform
+
+
+def _random_poses(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    poses = np.tile(np.eye(4), (n, 1, 1))
+    for i in range(n):
+        q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        poses[i, :3, :3] = q * np.sign(np.linalg.det(q))
+        poses[i, :3, 3] = rng.normal(size=3) * 2
+    return poses
+
+
+def test_opencv_to_nerfstudio_flips_camera_axes_only():
+    pose = _random_poses(1)[0]
+    gl = opencv_to_nerfstudio(pose)
+    # Same centre; the camera looks along -z in nerfstudio, +z in OpenCV; y flips.
+    assert np.allclose(gl[:3, 3], pose[:3, 3])
+    assert np.allclose(gl[:3, 2], -pose[:3, 2]) and np.allclose(gl[:3, 1], -pose[:3, 1])
+    assert np.allclose(gl[:3, 0], pose[:3, 0])
+    assert np.allclose(nerfstudio_to_opencv(gl), pose)
+
+
+def test_scene_transform_round_trip_and_fits_the_cameras_in_the_unit_box():
+    poses = _random_poses(20)
+    t = SceneTransform.from_cameras(poses)
+    nerf = t.poses_to_nerf(poses)
+    assert np.abs(nerf[:, :3, 3]).max() <= 1.0 + 1e-9
+    assert np.allclose(t.poses_from_nerf(nerf), poses)
+    # The similarity maps camera centres exactly as it maps points.
+    centres = nerf[:, :3, 3]
+    assert np.allclose(t.points_from_nerf(centres), poses[:, :3, 3])
+    assert np.allclose((t.matrix() @ np.c_[poses[:, :3, 3], np.ones(20)].T).T[:, :3], centres)
