@@ -5,15 +5,25 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Callable, Literal, Optional
 
+from dataparsers.readers.images import looks_like_images, read_images
+from dataparsers.readers.kitti import looks_like_kitti, read_kitti
 from dataparsers.readers.replica import looks_like_replica, read_replica
+from dataparsers.readers.scannet import looks_like_scannet, read_scannet
+from dataparsers.readers.sevenscenes import looks_like_sevenscenes, read_sevenscenes
+from dataparsers.readers.tum import looks_like_tum, read_tum
 from dataparsers.stream import DataError, FrameStream
 
-Format = Literal["auto", "replica"]
+Format = Literal["auto", "replica", "tum", "scannet", "kitti", "7scenes", "images"]
 
-READERS: dict[str, tuple[Callable[[Path], bool], Callable[..., FrameStream]]] = {
+READERS: dict[str, tuple[Callable[[Path], bool], Callable[[Path], FrameStream]]] = {
     "replica": (looks_like_replica, read_replica),
+    "tum": (looks_like_tum, read_tum),
+    "scannet": (looks_like_scannet, read_scannet),
+    "kitti": (looks_like_kitti, read_kitti),
+    "7scenes": (looks_like_sevenscenes, read_sevenscenes),
+    "images": (looks_like_images, read_images),
 }
-"""Each layout: (does this folder look like it, read it). Detection tries them in this order."""
+"""Each layout: (does this path look like it, read it). Detection tries them in this order."""
 
 
 def detect_format(path: Path) -> str:
@@ -21,8 +31,11 @@ def detect_format(path: Path) -> str:
     if not path.exists():
         raise DataError(f"{path}: no such file or folder")
     for name, (looks_like, _) in READERS.items():
-        if looks_like(path):
-            return name
+        try:
+            if looks_like(path):
+                return name
+        except OSError:
+            continue
     raise DataError(f"{path}: no recognisable sequence layout (tried {', '.join(READERS)})")
 
 
@@ -33,15 +46,24 @@ def open_stream(
     end: Optional[int] = None,
     stride: int = 1,
     resize: Optional[tuple[int, int]] = None,
+    calibration: Optional[Path] = None,
 ) -> FrameStream:
-    """Opens a sequence of any supported layout and applies start/end/stride and resize."""
+    """Opens a sequence of any supported layout and applies start/end/stride and resize.
+
+    Raises `DataError` (only) for anything wrong with the data: the message names the file and the problem."""
     path = Path(path)
+    if not path.exists():
+        raise DataError(f"{path}: no such file or folder")
     name = detect_format(path) if format == "auto" else format
     if name not in READERS:
         raise DataError(f"{path}: unknown format {name!r} (known: {', '.join(READERS)})")
-    if not path.exists():
-        raise DataError(f"{path}: no such file or folder")
-    stream = READERS[name][1](path)
+    reader = READERS[name][1]
+    try:
+        stream = read_images(path, calibration) if name == "images" else reader(path)
+    except DataError:
+        raise
+    except (OSError, ValueError, IndexError, KeyError, UnicodeDecodeError) as err:
+        raise DataError(f"{path}: cannot read as {name} ({type(err).__name__}: {err})") from None
     stream = stream.select(start, end, stride)
     if len(stream) == 0:
         raise DataError(f"{path}: no frames left after start={start} end={end} stride={stride}")

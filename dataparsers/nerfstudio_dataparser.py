@@ -26,7 +26,7 @@ class NerfVODataParserConfig(DataParserConfig):
     _target: Type = field(default_factory=lambda: NerfVODataParser)
     data: Path = Path()
     """Sequence folder (or video file)."""
-    format: Literal["auto", "replica"] = "auto"
+    format: Literal["auto", "replica", "tum", "scannet", "kitti", "7scenes", "images"] = "auto"
     """Dataset layout; 'auto' detects it from the folder's contents."""
     start: int = 0
     """First frame (position in the sequence)."""
@@ -36,11 +36,14 @@ class NerfVODataParserConfig(DataParserConfig):
     """Take every stride-th frame."""
     resize: Optional[Tuple[int, int]] = None
     """Resize frames to (width, height); intrinsics are scaled accordingly."""
+    calibration: Optional[Path] = None
+    """Calibration file (fx fy cx cy [k1 k2 p1 p2 [k3]]) for an image folder or a video; by default calib.txt
+    beside the frames."""
     eval_every: int = 10
     """Every eval_every-th frame forms the evaluation split (a SLAM sequence has no held-out set)."""
 
     def open(self) -> FrameStream:
-        return open_stream(self.data, self.format, self.start, self.end, self.stride, self.resize)
+        return open_stream(self.data, self.format, self.start, self.end, self.stride, self.resize, self.calibration)
 
 
 @dataclass

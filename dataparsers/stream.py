@@ -53,6 +53,14 @@ class Intrinsics:
         return np.array([self.fx, self.fy, self.cx, self.cy], np.float64)
 
 
+def intrinsics_from(source: Path, width: int, height: int, fx, fy, cx, cy, distortion=None) -> Intrinsics:
+    """Intrinsics read from `source`; an invalid value is reported against that file."""
+    try:
+        return Intrinsics(int(width), int(height), float(fx), float(fy), float(cx), float(cy), distortion)
+    except DataError:
+        raise DataError(f"{source}: invalid intrinsics fx={fx} fy={fy} cx={cx} cy={cy} at {width}x{height}") from None
+
+
 @dataclass(frozen=True)
 class FrameRecord:
     """One frame of a sequence on disk. Nothing is loaded until asked."""
@@ -87,6 +95,7 @@ class FrameStream:
     resize: Optional[tuple[int, int]] = None
     """(width, height) to resize every frame to, or None for the native size."""
     _undistort_maps: Optional[tuple[np.ndarray, np.ndarray]] = field(default=None, repr=False)
+    _video: Optional["_SequentialVideo"] = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if not self.records:
@@ -130,18 +139,20 @@ class FrameStream:
         """The frames [start:end:stride] (positions in this stream)."""
         if stride < 1:
             raise DataError(f"{self.root}: stride must be at least 1, got {stride}")
-        return replace(self, records=self.records[start:end:stride], _undistort_maps=None)
+        return replace(self, records=self.records[start:end:stride], _undistort_maps=None, _video=None)
 
     def resized(self, width: int, height: int) -> "FrameStream":
         if width <= 0 or height <= 0:
             raise DataError(f"{self.root}: cannot resize to {width}x{height}")
-        return replace(self, resize=(width, height), _undistort_maps=None)
+        return replace(self, resize=(width, height), _undistort_maps=None, _video=None)
 
     # ---- loading -------------------------------------------------------------------------------------------------
 
     def _read_raw(self, record: FrameRecord) -> np.ndarray:
         if record.video_index is not None:
-            return _read_video_frame(record.image_path, record.video_index)
+            if self._video is None or self._video.path != record.image_path:
+                self._video = _SequentialVideo(record.image_path)
+            return self._video.read(record.video_index)
         if not record.image_path.is_file():
             raise DataError(f"{record.image_path}: image listed but missing")
         data = np.fromfile(str(record.image_path), np.uint8)
@@ -184,8 +195,9 @@ class FrameStream:
         invalid = np.isin(raw, self.invalid_depth_values)
         depth = raw.astype(np.float32) / self.depth_scale
         depth[invalid] = 0.0
-        if self.resize is not None and self.resize != (depth.shape[1], depth.shape[0]):
-            depth = cv2.resize(depth, self.resize, interpolation=cv2.INTER_NEAREST)
+        size = (self.intrinsics.width, self.intrinsics.height)
+        if size != (depth.shape[1], depth.shape[0]):  # resized frames, or a depth camera of another size
+            depth = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST)
         return depth
 
     def __iter__(self) -> Iterator[tuple[float, np.ndarray]]:
@@ -194,16 +206,22 @@ class FrameStream:
             yield record.timestamp, self.image(i)
 
 
-def _read_video_frame(path: Path, index: int) -> np.ndarray:
-    capture = cv2.VideoCapture(str(path))
-    try:
-        capture.set(cv2.CAP_PROP_POS_FRAMES, index)
-        ok, frame = capture.read()
-    finally:
-        capture.release()
-    if not ok or frame is None:
-        raise DataError(f"{path}: cannot decode frame {index} of the video")
-    return frame[..., ::-1]
+class _SequentialVideo:
+    """An open video that reads frames in order cheaply and seeks only when asked for another frame."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.capture = cv2.VideoCapture(str(path))
+        self.next_index = 0
+
+    def read(self, index: int) -> np.ndarray:
+        if index != self.next_index:
+            self.capture.set(cv2.CAP_PROP_POS_FRAMES, index)
+        ok, frame = self.capture.read()
+        self.next_index = index + 1
+        if not ok or frame is None:
+            raise DataError(f"{self.path}: cannot decode frame {index} of the video")
+        return frame[..., ::-1]
 
 
 def read_numbers(path: Path, counts: Sequence[int]) -> np.ndarray:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dataparsers.stream import DataError, FrameRecord, FrameStream, Intrinsics, check_pose, frame_number
+from dataparsers.stream import DataError, FrameRecord, FrameStream, Intrinsics, check_pose, frame_number, intrinsics_from
 
 REPLICA_INTRINSICS = Intrinsics(width=1200, height=680, fx=600.0, fy=600.0, cx=599.5, cy=339.5)
 REPLICA_DEPTH_SCALE = 6553.5
@@ -20,10 +20,7 @@ def looks_like_replica(root: Path) -> bool:
 def _read_cam_json(path: Path) -> tuple[Intrinsics, float]:
     try:
         cam = json.loads(path.read_text())
-        intr = Intrinsics(
-            width=int(cam["width"]), height=int(cam["height"]),
-            fx=float(cam["fx"]), fy=float(cam["fy"]), cx=float(cam["cx"]), cy=float(cam["cy"]),
-        )
+        intr = intrinsics_from(path, cam["width"], cam["height"], cam["fx"], cam["fy"], cam["cx"], cam["cy"])
         return intr, float(cam.get("depth_scale", REPLICA_DEPTH_SCALE))
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise DataError(f"{path}: not valid JSON ({err})") from None

@@ -1,0 +1,84 @@
+"""A plain folder of images, or a video file, with a calibration file `fx fy cx cy [k1 k2 p1 p2 [k3]]`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import cv2
+
+from dataparsers.readers.common import image_size, images_in
+from dataparsers.stream import DataError, FrameRecord, FrameStream, Intrinsics, intrinsics_from, read_numbers
+
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
+CALIBRATION_NAMES = ("calib.txt", "calibration.txt", "intrinsics.txt")
+
+
+def find_calibration(path: Path) -> Optional[Path]:
+    folder = path if path.is_dir() else path.parent
+    candidates = [] if path.is_dir() else [path.with_suffix(".txt")]
+    candidates += [folder / name for name in CALIBRATION_NAMES]
+    return next((c for c in candidates if c.is_file()), None)
+
+
+def looks_like_images(root: Path) -> bool:
+    if root.is_file():
+        return root.suffix.lower() in VIDEO_SUFFIXES
+    return root.is_dir() and bool(images_in(root))
+
+
+def read_calibration(path: Path, width: int, height: int) -> Intrinsics:
+    values = read_numbers(path, (4, 8, 9))
+    fx, fy, cx, cy = values[:4]
+    distortion = tuple(float(v) for v in values[4:]) or None
+    return intrinsics_from(path, width, height, fx, fy, cx, cy, distortion)
+
+
+def read_images(root: Path, calibration: Optional[Path] = None) -> FrameStream:
+    root = Path(root)
+    calibration = calibration or find_calibration(root)
+    if calibration is None:
+        raise DataError(
+            f"{root}: no calibration file (fx fy cx cy [k1 k2 p1 p2 [k3]]); put a calib.txt beside the frames"
+        )
+    if root.is_file():
+        return _read_video(root, calibration)
+    images = images_in(root)
+    if not images:
+        raise DataError(f"{root}: no images")
+    width, height = image_size(images[0])
+    numbers = [_number_or_none(p) for p in images]
+    use_numbers = all(n is not None for n in numbers) and len(set(numbers)) == len(numbers)
+    if use_numbers:
+        order = sorted(range(len(images)), key=lambda i: numbers[i])
+        records = [FrameRecord(float(numbers[i]), images[i]) for i in order]
+    else:
+        records = [FrameRecord(float(i), p) for i, p in enumerate(images)]
+    return FrameStream(
+        name=root.name, root=root, records=records, native_intrinsics=read_calibration(calibration, width, height)
+    )
+
+
+def _number_or_none(path: Path) -> Optional[int]:
+    import re
+
+    digits = re.findall(r"\d+", path.stem)
+    return int(digits[-1]) if digits else None
+
+
+def _read_video(path: Path, calibration: Path) -> FrameStream:
+    capture = cv2.VideoCapture(str(path))
+    try:
+        if not capture.isOpened():
+            raise DataError(f"{path}: cannot open the video")
+        count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
+        ok, frame = capture.read()
+    finally:
+        capture.release()
+    if not ok or count <= 0:
+        raise DataError(f"{path}: the video has no decodable frames")
+    height, width = frame.shape[:2]
+    records = [FrameRecord(float(i), path, video_index=i) for i in range(count)]
+    return FrameStream(
+        name=path.stem, root=path, records=records, native_intrinsics=read_calibration(calibration, width, height)
+    )
