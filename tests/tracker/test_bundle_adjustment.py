@@ -1,0 +1,66 @@
+from __future__ import annotations
+
+import torch
+
+from tracker.bundle_adjustment import BAProblem, bundle_adjust
+from tracker.lie import inverse, se3_exp
+from tracker.projective import transfer
+
+
+def _synthetic_problem(F=6, M=40, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    K = torch.tensor([250.0, 250.0, 160.0, 120.0], dtype=torch.float64)
+    # Cameras along a sideways line, looking at points 2-4 m away (cam_from_world).
+    world_from_cam = torch.eye(4, dtype=torch.float64).repeat(F, 1, 1)
+    world_from_cam[:, 0, 3] = torch.arange(F, dtype=torch.float64) * 0.1
+    world_from_cam[:, :3, :3] = se3_exp(torch.cat([torch.zeros(F, 3), torch.randn(F, 3, generator=g) * 0.02], 1).double())[:, :3, :3]
+    cam_from_world = inverse(world_from_cam)
+    uv = torch.rand(F * M, 2, generator=g, dtype=torch.float64) * torch.tensor([300.0, 220.0]) + 10
+    inv_depth = 1.0 / (2.0 + 2.0 * torch.rand(F * M, generator=g, dtype=torch.float64))
+    patch_frame = torch.arange(F).repeat_interleave(M)
+    edge_patch, edge_frame = [], []
+    for k in range(F * M):
+        for j in range(F):
+            if j != patch_frame[k]:
+                edge_patch.append(k)
+                edge_frame.append(j)
+    edge_patch, edge_frame = torch.tensor(edge_patch), torch.tensor(edge_frame)
+    target, _, _ = transfer(cam_from_world[patch_frame[edge_patch]], cam_from_world[edge_frame], uv[edge_patch],
+                            inv_depth[edge_patch], K)
+    return K, cam_from_world, uv, inv_depth, patch_frame, edge_patch, edge_frame, target
+
+
+def test_ba_recovers_poses_and_depths_from_noisy_starts():
+    K, poses, uv, inv_depth, patch_frame, edge_patch, edge_frame, target = _synthetic_problem()
+    F = poses.shape[0]
+    pose_free = torch.ones(F, dtype=torch.bool)
+    pose_free[:2] = False  # gauge: the first pose fixes rotation/translation, the second the scale
+    problem = BAProblem(K, uv, patch_frame, edge_patch, edge_frame, target, torch.ones_like(target), pose_free,
+                        torch.ones(len(inv_depth), dtype=torch.bool))
+    g = torch.Generator().manual_seed(5)
+    noisy = poses.clone()
+    noisy[2:] = se3_exp(torch.randn(F - 2, 6, generator=g, dtype=torch.float64) * 0.02) @ poses[2:]
+    noisy_depth = inv_depth * (1 + 0.2 * torch.randn(len(inv_depth), generator=g, dtype=torch.float64)).clamp(0.5, 1.5)
+    est_poses, est_depth, _ = bundle_adjust(problem, noisy, noisy_depth, iterations=15, ep=1e-6)
+    assert (est_poses[:, :3, 3] - poses[:, :3, 3]).abs().max() < 1e-4
+    assert (est_poses[:, :3, :3] - poses[:, :3, :3]).abs().max() < 1e-5
+    assert ((est_depth - inv_depth).abs() / inv_depth).max() < 1e-3
+    # Noisy start was far from it.
+    assert ((noisy_depth - inv_depth).abs() / inv_depth).max() > 0.1
+
+
+def test_ba_downweights_outliers():
+    K, poses, uv, inv_depth, patch_frame, edge_patch, edge_frame, target = _synthetic_problem(seed=1)
+    F = poses.shape[0]
+    g = torch.Generator().manual_seed(2)
+    bad = torch.rand(len(target), generator=g) < 0.1
+    corrupted = target.clone()
+    corrupted[bad] += torch.randn(int(bad.sum()), 2, generator=g, dtype=torch.float64) * 20
+    pose_free = torch.ones(F, dtype=torch.bool)
+    pose_free[:2] = False
+    problem = BAProblem(K, uv, patch_frame, edge_patch, edge_frame, corrupted, torch.ones_like(target), pose_free,
+                        torch.ones(len(inv_depth), dtype=torch.bool))
+    noisy = se3_exp(torch.randn(F, 6, generator=g, dtype=torch.float64) * 0.01) @ poses
+    noisy[:2] = poses[:2]
+    est, _, _ = bundle_adjust(problem, noisy, inv_depth.clone(), iterations=20, ep=1e-6, huber=1.0)
+    assert (est[:, :3, 3] - poses[:, :3, 3]).abs().max() < 5e-3

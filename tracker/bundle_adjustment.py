@@ -1,0 +1,145 @@
+"""Weighted Gauss-Newton bundle adjustment of poses and patch inverse depths with the Schur complement.
+
+Variables: a left SE(3) update per free pose, one inverse depth per free patch. The depth block is diagonal, so it
+is eliminated (Schur complement), the reduced pose system is solved by Cholesky, and the depths are back-substituted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from tracker.lie import se3_exp
+from tracker.projective import MIN_DEPTH, transfer, transfer_jacobians
+
+
+@dataclass(frozen=True)
+class BAProblem:
+    """One bundle adjustment problem over a window (all tensors float64 unless said otherwise)."""
+
+    intrinsics: torch.Tensor
+    """(4,) fx fy cx cy"""
+    uv: torch.Tensor
+    """(K, 2) patch centres in their source frames"""
+    patch_frame: torch.Tensor
+    """(K,) long: index of each patch's source frame"""
+    edge_patch: torch.Tensor
+    """(E,) long: the patch of each edge"""
+    edge_frame: torch.Tensor
+    """(E,) long: the frame each edge reprojects into"""
+    target: torch.Tensor
+    """(E, 2) where the correspondence operator says the patch centre lies in the edge's frame"""
+    weight: torch.Tensor
+    """(E, 2) confidence of each correspondence"""
+    pose_free: torch.Tensor
+    """(F,) bool: poses that are optimised (the gauge and old poses are fixed)"""
+    depth_free: torch.Tensor
+    """(K,) bool: inverse depths that are optimised"""
+
+
+def residuals(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch.Tensor):
+    """Returns r = target - reprojection (E, 2), a validity mask (E,), and what the Jacobians need."""
+    k = problem.edge_patch
+    i = problem.patch_frame[k]
+    j = problem.edge_frame
+    uv_j, point_j, j_from_i = transfer(cam_from_world[i], cam_from_world[j], problem.uv[k], inv_depth[k],
+                                       problem.intrinsics)
+    r = problem.target - uv_j
+    valid = (point_j[:, 2] > MIN_DEPTH * point_j[:, 3]) & torch.isfinite(r).all(-1) & (r.norm(dim=-1) < 128)
+    return r, valid, point_j, j_from_i
+
+
+def robust_weights(r: torch.Tensor, huber: float) -> torch.Tensor:
+    """(E, 2) -> (E, 1) Huber weights on the residual's norm."""
+    norm = r.norm(dim=-1, keepdim=True)
+    return torch.where(norm <= huber, torch.ones_like(norm), huber / norm.clamp_min(1e-12))
+
+
+def gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch.Tensor,
+                      lm: float = 1e-4, ep: float = 1.0, huber: float = 2.0):
+    """One damped Gauss-Newton step. Returns the updated (cam_from_world, inv_depth) and the weighted cost before
+    the step."""
+    F, K = cam_from_world.shape[0], inv_depth.shape[0]
+    r, valid, point_j, j_from_i = residuals(problem, cam_from_world, inv_depth)
+    Ji, Jj, Jd = transfer_jacobians(point_j, j_from_i, problem.intrinsics)
+    w = problem.weight * robust_weights(r, huber) * valid[:, None]
+    r = torch.where(valid[:, None], r, torch.zeros_like(r))
+    cost = (w * r * r).sum()
+
+    # Variable indices: -1 for fixed.
+    pose_var = torch.full((F,), -1, dtype=torch.long)
+    free_poses = torch.nonzero(problem.pose_free).flatten()
+    pose_var[free_poses] = torch.arange(len(free_poses))
+    depth_var = torch.full((K,), -1, dtype=torch.long)
+    free_depths = torch.nonzero(problem.depth_free).flatten()
+    depth_var[free_depths] = torch.arange(len(free_depths))
+    P, D = len(free_poses), len(free_depths)
+
+    k = problem.edge_patch
+    vi = pose_var[problem.patch_frame[k]]
+    vj = pose_var[problem.edge_frame]
+    vk = depth_var[k]
+    wJi, wJj, wJd = w[..., None] * Ji, w[..., None] * Jj, w * Jd  # (E, 2, 6), (E, 2, 6), (E, 2)
+
+    B = torch.zeros(P * P, 6, 6, dtype=r.dtype)
+    Ep = torch.zeros(P * max(D, 1), 6, dtype=r.dtype)
+    C = torch.zeros(max(D, 1), dtype=r.dtype)
+    gp = torch.zeros(P, 6, dtype=r.dtype)
+    gd = torch.zeros(max(D, 1), dtype=r.dtype)
+
+    def add_block(a, b, Ja, wJb, mask):
+        if mask.any():
+            B.index_add_(0, (a * P + b)[mask], (Ja.transpose(1, 2) @ wJb)[mask])
+
+    mi, mj, mk = vi >= 0, vj >= 0, vk >= 0
+    add_block(vi, vi, Ji, wJi, mi)
+    add_block(vj, vj, Jj, wJj, mj)
+    add_block(vi, vj, Ji, wJj, mi & mj)
+    add_block(vj, vi, Jj, wJi, mi & mj)
+    gp.index_add_(0, vi[mi], (wJi.transpose(1, 2) @ r[..., None])[..., 0][mi])
+    gp.index_add_(0, vj[mj], (wJj.transpose(1, 2) @ r[..., None])[..., 0][mj])
+    if D:
+        C.index_add_(0, vk[mk], (wJd * Jd).sum(-1)[mk])
+        gd.index_add_(0, vk[mk], (wJd * r).sum(-1)[mk])
+        m = mi & mk
+        Ep.index_add_(0, (vi * D + vk)[m], (Ji.transpose(1, 2) @ wJd[..., None])[..., 0][m])
+        m = mj & mk
+        Ep.index_add_(0, (vj * D + vk)[m], (Jj.transpose(1, 2) @ wJd[..., None])[..., 0][m])
+
+    new_poses, new_depth = cam_from_world.clone(), inv_depth.clone()
+    if D:
+        C = C + lm * C + 1e-4
+        Q = 1.0 / C
+    if P:
+        Bm = B.view(P, P, 6, 6).permute(0, 2, 1, 3).reshape(6 * P, 6 * P)
+        g = gp.reshape(6 * P)
+        if D:
+            Em = Ep.view(P, D, 6).permute(0, 2, 1).reshape(6 * P, D)
+            S = Bm - (Em * Q) @ Em.T
+            y = g - Em @ (Q * gd)
+        else:
+            S, y = Bm, g
+        S = S + torch.diag(lm * torch.diagonal(S) + ep)
+        try:
+            L = torch.linalg.cholesky(S)
+            dx = torch.cholesky_solve(y[:, None], L)[:, 0]
+        except RuntimeError:  # not positive definite (degenerate window): a least-squares step instead
+            dx = torch.linalg.lstsq(S, y[:, None]).solution[:, 0]
+        new_poses[free_poses] = se3_exp(dx.view(P, 6)) @ cam_from_world[free_poses]
+        if D:
+            dd = Q * (gd - Em.T @ dx)
+    elif D:
+        dd = Q * gd
+    if D:
+        new_depth[free_depths] = (inv_depth[free_depths] + dd).clamp(1e-4, 20.0)
+    return new_poses, new_depth, cost
+
+
+def bundle_adjust(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch.Tensor, iterations: int = 2,
+                  **kwargs):
+    """Runs `iterations` Gauss-Newton steps; returns (cam_from_world, inv_depth, cost of the last linearisation)."""
+    cost = torch.tensor(0.0)
+    for _ in range(iterations):
+        cam_from_world, inv_depth, cost = gauss_newton_step(problem, cam_from_world, inv_depth, **kwargs)
+    return cam_from_world, inv_depth, cost

@@ -1,0 +1,52 @@
+"""Tracker configuration (DPVO's defaults)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Sparse patch visual odometry settings. Defaults are DPVO's unless said otherwise."""
+
+    patches_per_frame: int = 96
+    """Patches per frame (M)."""
+    patch_size: int = 3
+    """Side of each square patch in pixels."""
+    patch_selection: Literal["random", "gradient"] = "gradient"
+    """'random' patch centres, or 'gradient': draw 3M candidates and keep the M with the largest image gradient."""
+    patch_lifetime: int = 13
+    """Patches of the last r frames connect to each new frame (r)."""
+    removal_window: int = 22
+    """Frames (keyframes) kept in the patch graph; older ones leave it with their final pose."""
+    optimization_window: int = 10
+    """Poses of the last frames that bundle adjustment optimises; older ones are fixed."""
+    keyframe_index: int = 4
+    """The frame this many back is tested for removal."""
+    keyframe_threshold: float = 15.0
+    """Mean flow (pixels at 1/4 of the input resolution, as DPVO's) below which that frame is removed."""
+    motion_damping: float = 0.5
+    """Damping of the constant-velocity motion model that starts each new pose."""
+    init_frames: int = 8
+    """Frames collected (with enough motion) before initialisation."""
+    motion_probe_px: float = 2.0
+    """Before initialisation, a frame whose median flow to the last accepted frame is below this is skipped."""
+    init_iterations: int = 12
+    """Bundle adjustment iterations at initialisation and at the end."""
+    iterations: int = 2
+    """Bundle adjustment iterations per frame."""
+    klt_window: int = 15
+    """Lucas-Kanade window side in pixels."""
+    klt_levels: int = 3
+    """Pyramid levels above the base image for Lucas-Kanade."""
+    forward_backward_px: float = 1.0
+    """A correspondence whose forward-backward error exceeds this gets no weight."""
+    huber_px: float = 2.0
+    """Huber threshold on reprojection residuals."""
+    min_good_edges: int = 24
+    """Fewer weighted correspondences than this into a new frame means tracking is lost for it."""
+    max_lost_frames: int = 8
+    """After this many consecutive lost frames the tracker re-initialises."""
+    seed: int = 0
+    """Seed of the random patch selection."""

@@ -1,0 +1,71 @@
+"""Correspondence operators: for each edge (a patch of frame i seen in frame j), a 2-D correction of the patch
+centre's current reprojection and a 2-D confidence weight, as DPVO's update operator predicts them.
+
+`KLTOperator` is the classical default; a learned operator implements the same `CorrespondenceOperator` protocol."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+
+@dataclass
+class FrameImage:
+    """What an operator may keep per frame: here the grey image."""
+
+    grey: np.ndarray
+    """(H, W) uint8"""
+
+
+class CorrespondenceOperator(Protocol):
+    def prepare(self, image_rgb: np.ndarray) -> FrameImage:
+        """Per-frame work done once (features, pyramids)."""
+
+    def correct(self, source: FrameImage, target: FrameImage, uv_source: np.ndarray, uv_reprojected: np.ndarray):
+        """uv_source (E, 2) patch centres in the source frame, uv_reprojected (E, 2) their current reprojections in
+        the target frame -> (delta (E, 2), weight (E, 2)): the correspondence is uv_reprojected + delta."""
+
+
+@dataclass
+class KLTOperator:
+    """Pyramidal Lucas-Kanade (OpenCV) started at the current reprojection, with a forward-backward check.
+
+    Confidence: zero where LK fails, leaves the image or the forward-backward error exceeds the bound; otherwise
+    exp(-(fb / bound)^2) times a photometric term exp(-err / 20), err the mean absolute window difference."""
+
+    window: int = 15
+    levels: int = 3
+    forward_backward_px: float = 1.0
+
+    def prepare(self, image_rgb: np.ndarray) -> FrameImage:
+        return FrameImage(grey=cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY))
+
+    def _lk(self, a: FrameImage, b: FrameImage, pts: np.ndarray, guess: np.ndarray):
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03)
+        out, status, err = cv2.calcOpticalFlowPyrLK(
+            a.grey, b.grey, pts.astype(np.float32).reshape(-1, 1, 2),
+            guess.astype(np.float32).reshape(-1, 1, 2).copy(),
+            winSize=(self.window, self.window), maxLevel=self.levels, criteria=criteria,
+            flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+        )
+        return out.reshape(-1, 2).astype(np.float64), status.reshape(-1).astype(bool), err.reshape(-1)
+
+    def correct(self, source: FrameImage, target: FrameImage, uv_source: np.ndarray, uv_reprojected: np.ndarray):
+        n = len(uv_source)
+        if n == 0:
+            return np.zeros((0, 2)), np.zeros((0, 2))
+        h, w = target.grey.shape
+        guess = np.where(np.isfinite(uv_reprojected), uv_reprojected, uv_source)
+        guess = np.clip(guess, -w, 2 * w)
+        forward, ok, err = self._lk(source, target, uv_source, guess)
+        backward, ok_back, _ = self._lk(target, source, forward, uv_source)
+        fb = np.linalg.norm(backward - uv_source, axis=1)
+        inside = (forward[:, 0] >= 0) & (forward[:, 0] <= w - 1) & (forward[:, 1] >= 0) & (forward[:, 1] <= h - 1)
+        good = ok & ok_back & inside & (fb < self.forward_backward_px) & np.isfinite(forward).all(1)
+        confidence = np.exp(-((fb / self.forward_backward_px) ** 2)) * np.exp(-np.nan_to_num(err, nan=1e3) / 20.0)
+        weight = np.where(good, confidence, 0.0)
+        delta = np.where(good[:, None], forward - guess, 0.0)
+        return delta, np.repeat(weight[:, None], 2, 1)

@@ -1,0 +1,96 @@
+"""SE(3) on batched torch tensors: 4x4 matrices, twists xi = (v, w) in R^6, left perturbations.
+
+Functional core; every function takes and returns tensors with the shapes in its docstring.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def hat(w: torch.Tensor) -> torch.Tensor:
+    """(..., 3) -> (..., 3, 3) skew-symmetric matrix [w]x."""
+    zero = torch.zeros_like(w[..., 0])
+    return torch.stack(
+        [
+            torch.stack([zero, -w[..., 2], w[..., 1]], -1),
+            torch.stack([w[..., 2], zero, -w[..., 0]], -1),
+            torch.stack([-w[..., 1], w[..., 0], zero], -1),
+        ],
+        -2,
+    )
+
+
+def so3_exp(w: torch.Tensor) -> torch.Tensor:
+    """(..., 3) rotation vector -> (..., 3, 3) rotation (Rodrigues, Taylor-safe near zero)."""
+    theta2 = (w * w).sum(-1, keepdim=True)[..., None]
+    theta = torch.sqrt(theta2.clamp_min(1e-24))
+    small = theta2 < 1e-10
+    a = torch.where(small, 1 - theta2 / 6, torch.sin(theta) / theta)
+    b = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / theta2.clamp_min(1e-24))
+    K = hat(w)
+    eye = torch.eye(3, dtype=w.dtype, device=w.device).expand(K.shape)
+    return eye + a * K + b * (K @ K)
+
+
+def se3_exp(xi: torch.Tensor) -> torch.Tensor:
+    """(..., 6) twist (v, w) -> (..., 4, 4) rigid transform."""
+    v, w = xi[..., :3], xi[..., 3:]
+    theta2 = (w * w).sum(-1, keepdim=True)[..., None]
+    theta = torch.sqrt(theta2.clamp_min(1e-24))
+    small = theta2 < 1e-10
+    K = hat(w)
+    b = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / theta2.clamp_min(1e-24))
+    c = torch.where(small, 1.0 / 6 - theta2 / 120, (theta - torch.sin(theta)) / (theta2 * theta).clamp_min(1e-30))
+    eye = torch.eye(3, dtype=xi.dtype, device=xi.device).expand(K.shape)
+    V = eye + b * K + c * (K @ K)
+    out = torch.zeros(xi.shape[:-1] + (4, 4), dtype=xi.dtype, device=xi.device)
+    out[..., :3, :3] = so3_exp(w)
+    out[..., :3, 3] = (V @ v[..., None])[..., 0]
+    out[..., 3, 3] = 1
+    return out
+
+
+def so3_log(R: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) -> (..., 3) rotation vector (angles below pi)."""
+    cos = ((R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1) / 2).clamp(-1 + 1e-7, 1 - 1e-7)
+    theta = torch.acos(cos)
+    vee = torch.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    scale = torch.where(theta < 1e-5, 0.5 + theta**2 / 12, theta / (2 * torch.sin(theta)))
+    return vee * scale[..., None]
+
+
+def se3_log(T: torch.Tensor) -> torch.Tensor:
+    """(..., 4, 4) -> (..., 6) twist (v, w) with se3_exp(se3_log(T)) = T."""
+    w = so3_log(T[..., :3, :3])
+    theta2 = (w * w).sum(-1, keepdim=True)[..., None]
+    theta = torch.sqrt(theta2.clamp_min(1e-24))
+    K = hat(w)
+    small = theta2 < 1e-10
+    coef = torch.where(
+        small, 1.0 / 12 + theta2 / 720, (1 - theta * torch.sin(theta) / (2 * (1 - torch.cos(theta)))) / theta2.clamp_min(1e-24)
+    )
+    eye = torch.eye(3, dtype=T.dtype, device=T.device).expand(K.shape)
+    V_inv = eye - 0.5 * K + coef * (K @ K)
+    v = (V_inv @ T[..., :3, 3:4])[..., 0]
+    return torch.cat([v, w], -1)
+
+
+def inverse(T: torch.Tensor) -> torch.Tensor:
+    """(..., 4, 4) rigid -> its inverse."""
+    R, t = T[..., :3, :3], T[..., :3, 3:4]
+    out = torch.zeros_like(T)
+    out[..., :3, :3] = R.transpose(-1, -2)
+    out[..., :3, 3:4] = -R.transpose(-1, -2) @ t
+    out[..., 3, 3] = 1
+    return out
+
+
+def adjoint(T: torch.Tensor) -> torch.Tensor:
+    """(..., 4, 4) -> (..., 6, 6) with T Exp(xi) T^-1 = Exp(Ad(T) xi), for xi = (v, w)."""
+    R, t = T[..., :3, :3], T[..., :3, 3]
+    out = torch.zeros(T.shape[:-2] + (6, 6), dtype=T.dtype, device=T.device)
+    out[..., :3, :3] = R
+    out[..., :3, 3:] = hat(t) @ R
+    out[..., 3:, 3:] = R
+    return out

@@ -1,0 +1,60 @@
+"""Reprojection of inverse-depth patches between frames, and its analytic Jacobians.
+
+Poses are cam_from_world (world-to-camera) 4x4 matrices, OpenCV axes; patch points are pixel coordinates (u, v)
+in their source frame with one inverse depth d; intrinsics are (fx, fy, cx, cy).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from tracker.lie import adjoint, hat, inverse
+
+MIN_DEPTH = 0.05
+"""Points closer than this (in tracker units, after transfer) are invalid."""
+
+
+def transfer(
+    cam_from_world_i: torch.Tensor, cam_from_world_j: torch.Tensor, uv: torch.Tensor, inv_depth: torch.Tensor,
+    intrinsics: torch.Tensor,
+):
+    """Reprojects points of frame i into frame j.
+
+    cam_from_world_i, cam_from_world_j: (E, 4, 4); uv: (E, 2) pixels in i; inv_depth: (E,); intrinsics: (4,).
+    Returns uv_j (E, 2), the homogeneous point in j (E, 4) as (X, Y, Z, d), and j_from_i (E, 4, 4).
+    """
+    fx, fy, cx, cy = intrinsics
+    j_from_i = cam_from_world_j @ inverse(cam_from_world_i)
+    ray = torch.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy, torch.ones_like(uv[:, 0])], -1)
+    P = (j_from_i[:, :3, :3] @ ray[..., None])[..., 0] + j_from_i[:, :3, 3] * inv_depth[:, None]
+    Z = P[:, 2]
+    Zs = torch.where(Z.abs() < 1e-6, torch.full_like(Z, 1e-6), Z)
+    uv_j = torch.stack([fx * P[:, 0] / Zs + cx, fy * P[:, 1] / Zs + cy], -1)
+    return uv_j, torch.cat([P, inv_depth[:, None]], -1), j_from_i
+
+
+def transfer_jacobians(point_j: torch.Tensor, j_from_i: torch.Tensor, intrinsics: torch.Tensor):
+    """Jacobians of uv_j for left perturbations T <- Exp(xi) T of cam_from_world_i and _j and for the inverse depth.
+
+    point_j: (E, 4) homogeneous (X, Y, Z, d) in j; j_from_i: (E, 4, 4). Returns Ji (E, 2, 6), Jj (E, 2, 6),
+    Jd (E, 2)."""
+    fx, fy = intrinsics[0], intrinsics[1]
+    X, Y, Z, d = point_j.unbind(-1)
+    Zs = torch.where(Z.abs() < 1e-6, torch.full_like(Z, 1e-6), Z)
+    zeros = torch.zeros_like(X)
+    # d(uv)/d(P), P the 3-D part of the homogeneous point (scale-free: the projection of (P, d) is that of P).
+    Jp = torch.stack(
+        [
+            torch.stack([fx / Zs, zeros, -fx * X / Zs**2], -1),
+            torch.stack([zeros, fy / Zs, -fy * Y / Zs**2], -1),
+        ],
+        -2,
+    )
+    # d(Exp(xi) (P, d))/d(xi) at 0 = [d * I, -[P]x].
+    eye = torch.eye(3, dtype=X.dtype, device=X.device).expand(X.shape[0], 3, 3)
+    dP = torch.cat([d[:, None, None] * eye, -hat(point_j[:, :3])], -1)
+    Jj = Jp @ dP
+    # T_j T_i^-1 with T_i <- Exp(xi) T_i becomes T_ji Exp(-xi) = Exp(-Ad(T_ji) xi) T_ji.
+    Ji = -Jj @ adjoint(j_from_i)
+    Jd = (Jp @ j_from_i[:, :3, 3:4])[..., 0]
+    return Ji, Jj, Jd

@@ -1,0 +1,378 @@
+"""The streaming tracker: `tracker(t, image)` per frame, then `terminate()`.
+
+A window of at most `removal_window` frames lives in fixed, preallocated buffers (poses, patches, inverse depths,
+edges). Frames leave it either by DPVO's keyframe rule (their pose is kept relative to the previous keyframe) or by
+age (their pose is final), so memory is flat in the sequence length beyond the trajectory itself.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Optional, Union
+
+import numpy as np
+import torch
+
+from tracker.bundle_adjustment import BAProblem, bundle_adjust
+from tracker.config import TrackerConfig
+from tracker.correspondence import CorrespondenceOperator, FrameImage, KLTOperator
+from tracker.events import KeyframeEvent, TrackingLost
+from tracker.lie import inverse, se3_exp, se3_log
+from tracker.patches import select_patches
+from tracker.projective import transfer
+
+LOGGER = logging.getLogger(__name__)
+Event = Union[KeyframeEvent, TrackingLost]
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Every frame's camera-to-world pose (OpenCV axes) in the tracker's world (the first frame's camera)."""
+
+    timestamps: np.ndarray
+    """(N,)"""
+    world_from_cam: np.ndarray
+    """(N, 4, 4)"""
+    keyframe: np.ndarray
+    """(N,) bool: the frame was kept by the keyframe rule"""
+    lost: np.ndarray
+    """(N,) bool: tracking was lost at the frame (its pose was coasted)"""
+
+
+class Tracker:
+    """DPVO-style sparse patch visual odometry with a pluggable correspondence operator."""
+
+    def __init__(self, config: TrackerConfig, intrinsics, operator: Optional[CorrespondenceOperator] = None):
+        """intrinsics: fx fy cx cy at the size of the images that will be passed in."""
+        self.config = config
+        self.intrinsics = torch.as_tensor(np.asarray(intrinsics, np.float64))
+        if self.intrinsics.shape != (4,) or not torch.isfinite(self.intrinsics).all() or (self.intrinsics[:2] <= 0).any():
+            raise ValueError(f"intrinsics must be 4 finite values fx fy cx cy with fx, fy > 0, got {intrinsics}")
+        self.operator = operator or KLTOperator(config.klt_window, config.klt_levels, config.forward_backward_px)
+        self.rng = np.random.default_rng(config.seed)
+        B, M = config.removal_window + 1, config.patches_per_frame
+        self.capacity = B
+        # Window buffers (slot order = time order).
+        self.n = 0
+        self.frame_index = np.full(B, -1, np.int64)
+        self.cam_from_world = torch.eye(4, dtype=torch.float64).repeat(B, 1, 1)
+        self.uv = torch.zeros(B, M, 2, dtype=torch.float64)
+        self.inv_depth = torch.ones(B, M, dtype=torch.float64)
+        self.images: list[Optional[FrameImage]] = [None] * B
+        self.rgb: list[Optional[np.ndarray]] = [None] * B
+        # Edges: (source frame's stream index, patch number, target frame's stream index, target uv, weight).
+        E = B * M * 2 * (config.patch_lifetime + 1)
+        self.edge_src = np.zeros(E, np.int64)
+        self.edge_patch = np.zeros(E, np.int64)
+        self.edge_dst = np.zeros(E, np.int64)
+        self.edge_target = np.zeros((E, 2))
+        self.edge_weight = np.zeros((E, 2))
+        self.num_edges = 0
+        # Whole-sequence bookkeeping (grows with the trajectory only).
+        self.timestamps: list[float] = []
+        self.final_cam_from_world: dict[int, np.ndarray] = {}
+        self.relative: dict[int, tuple[int, np.ndarray]] = {}
+        self.keyframes: set[int] = set()
+        self.lost: set[int] = set()
+        self.secured: set[int] = set()
+        self.initialized = False
+        self.lost_streak = 0
+        self.image_shape: Optional[tuple[int, int]] = None
+        self.anchor = np.eye(4)  # cam_from_world where a (re-)initialised segment starts
+
+    # ---- streaming API ---------------------------------------------------------------------------------------------
+
+    def __call__(self, timestamp: float, image: np.ndarray) -> list[Event]:
+        """Tracks one (H, W, 3) uint8 RGB frame; returns the events it produced."""
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise ValueError(f"frame {len(self.timestamps)}: expected (H, W, 3) uint8 RGB, got {image.shape} {image.dtype}")
+        if self.image_shape is None:
+            self.image_shape = image.shape[:2]
+        elif image.shape[:2] != self.image_shape:
+            raise ValueError(
+                f"frame {len(self.timestamps)}: size {image.shape[1]}x{image.shape[0]} differs from the first frame's "
+                f"{self.image_shape[1]}x{self.image_shape[0]}"
+            )
+        index = len(self.timestamps)
+        self.timestamps.append(float(timestamp))
+        frame = self.operator.prepare(image)
+        events: list[Event] = []
+
+        if not self.initialized and self.n > 0 and not self._moved_enough(frame):
+            # Motion probe: a static (or textureless) start is skipped, its pose that of the last accepted frame.
+            self.relative[index] = (int(self.frame_index[self.n - 1]), np.eye(4))
+            return events
+
+        self._append(index, frame, image)
+        good = self._add_edges(self.n - 1)
+        if not self.initialized:
+            if self.n >= self.config.init_frames:
+                self._optimise(self.config.init_iterations)
+                self.initialized = True
+                LOGGER.info("tracker initialised on %d frames", self.n)
+            return events
+
+        if good < self.config.min_good_edges:
+            events.append(self._lose_frame(index, f"{good} good correspondences"))
+            return events
+        before = self.cam_from_world[: self.n].clone(), self.inv_depth[: self.n].clone()
+        self._optimise(self.config.iterations)
+        if not torch.isfinite(self.cam_from_world[: self.n]).all() or not self._step_is_sane(before[0]):
+            self.cam_from_world[: self.n], self.inv_depth[: self.n] = before
+            events.append(self._lose_frame(index, "bundle adjustment diverged"))
+            return events
+        self.lost_streak = 0
+        events.extend(self._keyframe_rule())
+        self._drop_old_frames()
+        return events
+
+    def terminate(self) -> tuple[Trajectory, list[KeyframeEvent]]:
+        """Final optimisation; returns the trajectory of every frame and the events of the last keyframes."""
+        events: list[KeyframeEvent] = []
+        if self.n >= 2:
+            self._optimise(self.config.init_iterations)
+        for slot in range(self.n):
+            index = int(self.frame_index[slot])
+            if index not in self.secured:
+                events.append(self._event(slot))
+        return self.trajectory(), events
+
+    def trajectory(self) -> Trajectory:
+        """The current estimate of every frame seen so far."""
+        count = len(self.timestamps)
+        current = {int(self.frame_index[s]): self.cam_from_world[s].numpy() for s in range(self.n)}
+        memo: dict[int, np.ndarray] = {}
+
+        def cam_from_world(index: int) -> np.ndarray:
+            if index in memo:
+                return memo[index]
+            if index in current:
+                out = current[index]
+            elif index in self.final_cam_from_world:
+                out = self.final_cam_from_world[index]
+            elif index in self.relative:
+                ref, rel = self.relative[index]
+                out = rel @ cam_from_world(ref)
+            else:  # never accepted (e.g. a sequence that ended before anything moved)
+                out = self.anchor
+            memo[index] = out
+            return out
+
+        poses = np.stack([np.linalg.inv(cam_from_world(i)) for i in range(count)]) if count else np.zeros((0, 4, 4))
+        return Trajectory(
+            timestamps=np.array(self.timestamps),
+            world_from_cam=poses,
+            keyframe=np.array([i in self.keyframes or i in current for i in range(count)], bool),
+            lost=np.array([i in self.lost for i in range(count)], bool),
+        )
+
+    # ---- frames and patches --------------------------------------------------------------------------------------
+
+    def _moved_enough(self, frame: FrameImage) -> bool:
+        slot = self.n - 1
+        uv = self.uv[slot].numpy()
+        delta, weight = self.operator.correct(self.images[slot], frame, uv, uv)
+        good = weight[:, 0] > 0
+        if good.sum() < self.config.min_good_edges:
+            return False
+        return float(np.median(np.linalg.norm(delta[good], axis=1))) >= self.config.motion_probe_px
+
+    def _append(self, index: int, frame: FrameImage, image: np.ndarray) -> None:
+        slot = self.n
+        self.n += 1
+        self.frame_index[slot] = index
+        self.images[slot] = frame
+        self.rgb[slot] = image
+        if slot == 0:
+            self.cam_from_world[0] = torch.from_numpy(self.anchor)
+        elif slot == 1 or not self.initialized:
+            self.cam_from_world[slot] = self.cam_from_world[slot - 1]
+        else:
+            self.cam_from_world[slot] = self._motion_model(slot)
+        grey = frame.grey.astype(np.float32)
+        self.uv[slot] = torch.from_numpy(
+            select_patches(grey, self.config.patches_per_frame, self.rng, self.config.patch_selection)
+        )
+        if self.initialized and slot >= 1:
+            recent = self.inv_depth[max(0, slot - 3) : slot]
+            self.inv_depth[slot] = recent.median()
+        else:
+            self.inv_depth[slot] = torch.from_numpy(1.0 + 0.05 * self.rng.standard_normal(self.config.patches_per_frame))
+
+    def _motion_model(self, slot: int) -> torch.Tensor:
+        """DPVO's damped constant velocity: Exp(damping * Log(P1 P2^-1)) P1 (P1, P2 the last two poses)."""
+        P1, P2 = self.cam_from_world[slot - 1], self.cam_from_world[slot - 2]
+        xi = se3_log((P1 @ inverse(P2))[None])[0]
+        return se3_exp(self.config.motion_damping * xi[None])[0] @ P1
+
+    # ---- edges ----------------------------------------------------------------------------------------------------
+
+    def _measure(self, src: int, dst: int) -> int:
+        """Adds the edges from the patches of slot src into slot dst; returns how many got weight."""
+        uv = self.uv[src]
+        guess, _, _ = transfer(
+            self.cam_from_world[src].expand(len(uv), 4, 4), self.cam_from_world[dst].expand(len(uv), 4, 4),
+            uv, self.inv_depth[src], self.intrinsics,
+        )
+        guess_np = guess.numpy()
+        delta, weight = self.operator.correct(self.images[src], self.images[dst], uv.numpy(), guess_np)
+        m = len(uv)
+        e = self.num_edges
+        if e + m > len(self.edge_src):
+            raise RuntimeError("edge buffer full")  # cannot happen with the window's bounds
+        self.edge_src[e : e + m] = self.frame_index[src]
+        self.edge_patch[e : e + m] = np.arange(m)
+        self.edge_dst[e : e + m] = self.frame_index[dst]
+        self.edge_target[e : e + m] = guess_np + delta
+        self.edge_weight[e : e + m] = weight
+        self.num_edges += m
+        return int((weight[:, 0] > 0).sum())
+
+    def _add_edges(self, new: int) -> int:
+        good = 0
+        for slot in range(max(0, new - self.config.patch_lifetime), new):
+            good += self._measure(slot, new)
+            good += self._measure(new, slot)
+        return good
+
+    def _remove_edges(self, keep: np.ndarray) -> None:
+        count = int(keep.sum())
+        for name in ("edge_src", "edge_patch", "edge_dst", "edge_target", "edge_weight"):
+            array = getattr(self, name)
+            array[:count] = array[: self.num_edges][keep]
+        self.num_edges = count
+
+    # ---- optimisation ---------------------------------------------------------------------------------------------
+
+    def _problem(self) -> BAProblem:
+        n, M = self.n, self.config.patches_per_frame
+        e = self.num_edges
+        index = self.frame_index[:n]
+        src_slot = np.searchsorted(index, self.edge_src[:e])
+        dst_slot = np.searchsorted(index, self.edge_dst[:e])
+        weight = self.edge_weight[:e]
+        use = weight[:, 0] > 0
+        pose_free = torch.zeros(n, dtype=torch.bool)
+        # Slot 0 is the gauge (the first frame, then the oldest fixed pose once that has left the window).
+        pose_free[max(1, n - self.config.optimization_window) :] = True
+        return BAProblem(
+            intrinsics=self.intrinsics,
+            uv=self.uv[:n].reshape(n * M, 2),
+            patch_frame=torch.arange(n).repeat_interleave(M),
+            edge_patch=torch.from_numpy(src_slot[use] * M + self.edge_patch[:e][use]),
+            edge_frame=torch.from_numpy(dst_slot[use]),
+            target=torch.from_numpy(self.edge_target[:e][use]),
+            weight=torch.from_numpy(weight[use]),
+            pose_free=pose_free,
+            depth_free=torch.ones(n * M, dtype=torch.bool),
+        )
+
+    def _optimise(self, iterations: int) -> None:
+        n, M = self.n, self.config.patches_per_frame
+        problem = self._problem()
+        if len(problem.edge_patch) == 0:
+            return
+        poses, inv_depth, _ = bundle_adjust(
+            problem, self.cam_from_world[:n].clone(), self.inv_depth[:n].reshape(n * M).clone(),
+            iterations=iterations, huber=self.config.huber_px,
+        )
+        self.cam_from_world[:n] = poses
+        self.inv_depth[:n] = inv_depth.reshape(n, M)
+
+    def _step_is_sane(self, previous: torch.Tensor) -> bool:
+        """Rejects a bundle adjustment result that moved an old (well-constrained) pose wildly."""
+        n = self.n
+        if n < 3:
+            return True
+        old = slice(0, n - 1)
+        move = (self.cam_from_world[old, :3, 3] - previous[old, :3, 3]).norm(dim=-1).max()
+        scale = (previous[1:n, :3, 3] - previous[: n - 1, :3, 3]).norm(dim=-1).mean().clamp_min(1e-6)
+        return bool(move < 50 * scale + 1e-3)
+
+    # ---- keyframes, window, loss --------------------------------------------------------------------------------------
+
+    def _flow_magnitude(self, i: int, j: int) -> float:
+        """DPVO's motion magnitude from slot i to j: half full flow, half translation-only flow, at 1/4 resolution."""
+        uv = self.uv[i]
+        m = len(uv)
+        Ti, Tj = self.cam_from_world[i].expand(m, 4, 4), self.cam_from_world[j].expand(m, 4, 4)
+        full, _, _ = transfer(Ti, Tj, uv, self.inv_depth[i], self.intrinsics)
+        j_from_i = Tj[0] @ inverse(Ti[:1])[0]
+        t_only = torch.eye(4, dtype=torch.float64)
+        t_only[:3, 3] = j_from_i[:3, 3]
+        trans, _, _ = transfer(torch.eye(4, dtype=torch.float64).expand(m, 4, 4), t_only.expand(m, 4, 4), uv,
+                               self.inv_depth[i], self.intrinsics)
+        flow = 0.5 * (full - uv).norm(dim=-1) + 0.5 * (trans - uv).norm(dim=-1)
+        return float(flow[torch.isfinite(flow)].mean()) * 0.25
+
+    def _keyframe_rule(self) -> list[KeyframeEvent]:
+        k = self.n - self.config.keyframe_index
+        if k < 1 or k + 1 >= self.n:
+            return []
+        i, j = k - 1, k + 1
+        motion = 0.5 * (self._flow_magnitude(i, j) + self._flow_magnitude(j, i))
+        if motion < self.config.keyframe_threshold:
+            self._remove_slot(k, relative_to=i)
+            return []
+        self.keyframes.add(int(self.frame_index[k]))
+        return [self._event(k)]
+
+    def _event(self, slot: int) -> KeyframeEvent:
+        index = int(self.frame_index[slot])
+        self.secured.add(index)
+        self.keyframes.add(index)
+        window = slice(0, slot + 1)
+        inv = self.inv_depth[slot].numpy()
+        return KeyframeEvent(
+            frame_index=index,
+            timestamp=self.timestamps[index],
+            image=self.rgb[slot],
+            intrinsics=self.intrinsics.numpy().copy(),
+            patch_uv=self.uv[slot].numpy().copy(),
+            patch_depth=1.0 / inv,
+            window_frame_indices=self.frame_index[window].copy(),
+            window_world_from_cam=inverse(self.cam_from_world[window]).numpy(),
+        )
+
+    def _remove_slot(self, slot: int, relative_to: Optional[int]) -> None:
+        index = int(self.frame_index[slot])
+        if relative_to is not None:
+            rel = (self.cam_from_world[slot] @ inverse(self.cam_from_world[relative_to][None])[0]).numpy()
+            self.relative[index] = (int(self.frame_index[relative_to]), rel)
+        else:
+            self.final_cam_from_world[index] = self.cam_from_world[slot].numpy().copy()
+        e = self.num_edges
+        self._remove_edges((self.edge_src[:e] != index) & (self.edge_dst[:e] != index))
+        n = self.n
+        for buffer in (self.cam_from_world, self.uv, self.inv_depth):
+            buffer[slot : n - 1] = buffer[slot + 1 : n].clone()
+        self.frame_index[slot : n - 1] = self.frame_index[slot + 1 : n]
+        self.images[slot : n - 1] = self.images[slot + 1 : n]
+        self.rgb[slot : n - 1] = self.rgb[slot + 1 : n]
+        self.frame_index[n - 1] = -1
+        self.images[n - 1] = self.rgb[n - 1] = None
+        self.n -= 1
+
+    def _drop_old_frames(self) -> None:
+        while self.n > self.config.removal_window:
+            self._remove_slot(0, relative_to=None)
+
+    def _lose_frame(self, index: int, reason: str) -> TrackingLost:
+        """Coasts the new frame on the motion model, takes it out of the graph, and re-initialises after a streak."""
+        slot = self.n - 1
+        coasted = self.cam_from_world[slot].clone()
+        self.lost.add(index)
+        self.lost_streak += 1
+        self._remove_slot(slot, relative_to=None)
+        self.final_cam_from_world[index] = coasted.numpy()
+        reinit = self.lost_streak > self.config.max_lost_frames
+        LOGGER.warning("tracking lost at frame %d (%s)%s", index, reason, "; re-initialising" if reinit else "")
+        if reinit:
+            while self.n > 0:
+                self._remove_slot(0, relative_to=None)
+            self.num_edges = 0
+            self.initialized = False
+            self.lost_streak = 0
+            self.anchor = coasted.numpy()
+        return TrackingLost(index, self.timestamps[index], reason, reinit)

@@ -1,0 +1,50 @@
+"""Writing trajectories (TUM format) and scoring them against ground truth with evo."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+
+def rotation_to_quaternion_xyzw(R: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) -> (N, 4) unit quaternions (qx, qy, qz, qw), qw >= 0."""
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(R).as_quat()
+    return q * np.where(q[:, 3:] < 0, -1.0, 1.0)
+
+
+def write_tum(path: Path, timestamps: np.ndarray, world_from_cam: np.ndarray,
+              lost: Optional[np.ndarray] = None) -> None:
+    """TUM format: `timestamp tx ty tz qx qy qz qw` per line, camera-to-world. Lost frames are listed in a comment
+    line at the top (readers of the format skip '#' lines)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    q = rotation_to_quaternion_xyzw(world_from_cam[:, :3, :3]) if len(world_from_cam) else np.zeros((0, 4))
+    lines = []
+    if lost is not None and lost.any():
+        lines.append("# tracking lost (poses coasted) at timestamps: " + " ".join(f"{t:.6f}" for t in timestamps[lost]))
+    for t, T, quat in zip(timestamps, world_from_cam, q):
+        lines.append(f"{t:.6f} " + " ".join(f"{v:.9f}" for v in (*T[:3, 3], *quat)))
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text("\n".join(lines) + ("\n" if lines else ""))
+    tmp.replace(path)
+
+
+def ate_rmse(estimate_world_from_cam: np.ndarray, gt_world_from_cam: np.ndarray, timestamps: np.ndarray,
+             correct_scale: bool = True) -> float:
+    """ATE RMSE (metres) after Umeyama Sim(3) alignment (SE(3) without scale correction), as `evo_ape -as`.
+    Frames whose ground truth is not finite are left out."""
+    from evo.core import metrics, sync
+    from evo.core.trajectory import PoseTrajectory3D
+
+    valid = np.all(np.isfinite(gt_world_from_cam.reshape(len(gt_world_from_cam), -1)), axis=1)
+    est = PoseTrajectory3D(poses_se3=list(estimate_world_from_cam[valid]), timestamps=timestamps[valid])
+    ref = PoseTrajectory3D(poses_se3=list(gt_world_from_cam[valid]), timestamps=timestamps[valid])
+    ref, est = sync.associate_trajectories(ref, est)
+    est.align(ref, correct_scale=correct_scale)
+    metric = metrics.APE(metrics.PoseRelation.translation_part)
+    metric.process_data((ref, est))
+    return float(metric.get_statistic(metrics.StatisticsType.rmse))
