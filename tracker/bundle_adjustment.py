@@ -88,15 +88,16 @@ def gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_dept
     gp = torch.zeros(P, 6, dtype=r.dtype)
     gd = torch.zeros(max(D, 1), dtype=r.dtype)
 
-    def add_block(a, b, Ja, wJb, mask):
-        if mask.any():
-            B.index_add_(0, (a * P + b)[mask], (Ja.transpose(1, 2) @ wJb)[mask])
-
     mi, mj, mk = vi >= 0, vj >= 0, vk >= 0
-    add_block(vi, vi, Ji, wJi, mi)
-    add_block(vj, vj, Jj, wJj, mj)
-    add_block(vi, vj, Ji, wJj, mi & mj)
-    add_block(vj, vi, Jj, wJi, mi & mj)
+    Hii = Ji.transpose(1, 2) @ wJi
+    Hjj = Jj.transpose(1, 2) @ wJj
+    Hij = Ji.transpose(1, 2) @ wJj
+    both = mi & mj
+    B.index_add_(
+        0,
+        torch.cat([(vi * P + vi)[mi], (vj * P + vj)[mj], (vi * P + vj)[both], (vj * P + vi)[both]]),
+        torch.cat([Hii[mi], Hjj[mj], Hij[both], Hij[both].transpose(1, 2)]),
+    )
     gp.index_add_(0, vi[mi], (wJi.transpose(1, 2) @ r[..., None])[..., 0][mi])
     gp.index_add_(0, vj[mj], (wJj.transpose(1, 2) @ r[..., None])[..., 0][mj])
     if D:

@@ -99,10 +99,16 @@ class Tracker:
         frame = self.operator.prepare(image)
         events: list[Event] = []
 
-        if not self.initialized and self.n > 0 and not self._moved_enough(frame):
-            # Motion probe: a static (or textureless) start is skipped, its pose that of the last accepted frame.
-            self.relative[index] = (int(self.frame_index[self.n - 1]), np.eye(4))
-            return events
+        if not self.initialized and self.n > 0:
+            trackable, moved = self._probe_motion(frame)
+            if not trackable and self.n == 1:
+                # A textureless first frame: start again from this one (the skipped frames share its pose).
+                self.relative[int(self.frame_index[0])] = (index, np.eye(4))
+                self._remove_slot(0, relative_to=None, keep_pose=False)
+            elif not moved:
+                # Motion probe: a static start is skipped, its pose that of the last accepted frame.
+                self.relative[index] = (int(self.frame_index[self.n - 1]), np.eye(4))
+                return events
 
         self._append(index, frame, image)
         good = self._add_edges(self.n - 1)
@@ -111,6 +117,8 @@ class Tracker:
                 self._optimise(self.config.init_iterations)
                 self.initialized = True
                 LOGGER.info("tracker initialised on %d frames", self.n)
+                # The initial frames older than the first one the keyframe rule will test are keyframes now.
+                events.extend(self._event(s) for s in range(self.n - self.config.keyframe_index + 1))
             return events
 
         if good < self.config.min_good_edges:
@@ -169,14 +177,15 @@ class Tracker:
 
     # ---- frames and patches --------------------------------------------------------------------------------------
 
-    def _moved_enough(self, frame: FrameImage) -> bool:
+    def _probe_motion(self, frame: FrameImage) -> tuple[bool, bool]:
+        """(enough correspondences to the last accepted frame, median flow above the motion probe's bound)."""
         slot = self.n - 1
         uv = self.uv[slot].numpy()
         delta, weight = self.operator.correct(self.images[slot], frame, uv, uv)
         good = weight[:, 0] > 0
         if good.sum() < self.config.min_good_edges:
-            return False
-        return float(np.median(np.linalg.norm(delta[good], axis=1))) >= self.config.motion_probe_px
+            return False, False
+        return True, float(np.median(np.linalg.norm(delta[good], axis=1))) >= self.config.motion_probe_px
 
     def _append(self, index: int, frame: FrameImage, image: np.ndarray) -> None:
         slot = self.n
@@ -335,12 +344,14 @@ class Tracker:
             window_world_from_cam=inverse(self.cam_from_world[window]).numpy(),
         )
 
-    def _remove_slot(self, slot: int, relative_to: Optional[int]) -> None:
+    def _remove_slot(self, slot: int, relative_to: Optional[int], keep_pose: bool = True) -> None:
+        """Takes a slot out of the window: its pose is kept relative to `relative_to`'s frame, or as final (unless
+        keep_pose is False, where the caller has recorded it)."""
         index = int(self.frame_index[slot])
-        if relative_to is not None:
+        if keep_pose and relative_to is not None:
             rel = (self.cam_from_world[slot] @ inverse(self.cam_from_world[relative_to][None])[0]).numpy()
             self.relative[index] = (int(self.frame_index[relative_to]), rel)
-        else:
+        elif keep_pose:
             self.final_cam_from_world[index] = self.cam_from_world[slot].numpy().copy()
         e = self.num_edges
         self._remove_edges((self.edge_src[:e] != index) & (self.edge_dst[:e] != index))

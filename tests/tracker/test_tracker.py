@@ -1,0 +1,115 @@
+from __future__ import annotations
+
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import run_command
+from dataparsers.detect import open_stream
+from tracker.config import TrackerConfig
+from tracker.events import KeyframeEvent
+from tracker.tracker import Tracker
+from tracker.trajectory_io import ate_rmse
+
+ATE_BOUND_60 = 0.02
+"""Metres: ATE bound on the 60-frame generated sequence (measured about 3 mm; the path is about 0.35 m long)."""
+
+
+@pytest.fixture(scope="module")
+def sequence(tmp_path_factory):
+    from dataparsers.synthetic.writer import generate_sequence
+
+    return open_stream(generate_sequence(tmp_path_factory.mktemp("trk") / "seq", 200, 160, 120, seed=1))
+
+
+def _track(stream, indices, **config):
+    tracker = Tracker(TrackerConfig(**config), stream.intrinsics.as_array())
+    events = []
+    for i in indices:
+        events += tracker(float(i), stream.image(i))
+    trajectory, last = tracker.terminate()
+    return trajectory, events + last
+
+
+def test_sixty_frames_ate_below_bound(sequence):
+    trajectory, events = _track(sequence, range(60), keyframe_threshold=2.0)
+    assert len(trajectory.timestamps) == 60 and not trajectory.lost.any()
+    ate = ate_rmse(trajectory.world_from_cam, sequence.gt_poses()[:60], trajectory.timestamps)
+    assert ate < ATE_BOUND_60
+    keyframe_events = [e for e in events if isinstance(e, KeyframeEvent)]
+    assert keyframe_events and all(e.patch_uv.shape == (96, 2) for e in keyframe_events)
+    assert [e.frame_index for e in keyframe_events] == sorted({e.frame_index for e in keyframe_events})
+    last = keyframe_events[-1]
+    assert last.window_world_from_cam.shape == (len(last.window_frame_indices), 4, 4)
+    assert np.all(last.patch_depth > 0)
+
+
+def test_keyframe_rule_removes_under_slow_motion_and_keeps_under_fast(sequence):
+    slow, _ = _track(sequence, range(0, 40), keyframe_threshold=1.5)
+    fast, _ = _track(sequence, range(0, 200, 5), keyframe_threshold=1.5)
+    assert slow.keyframe.mean() < 0.6
+    assert fast.keyframe.mean() > 0.75 and fast.keyframe.mean() > slow.keyframe.mean() + 0.3
+    # Removed frames keep a pose: the trajectory covers every frame, and it is still accurate.
+    assert len(slow.world_from_cam) == 40
+    assert ate_rmse(slow.world_from_cam, sequence.gt_poses()[:40], slow.timestamps) < ATE_BOUND_60
+
+
+@pytest.mark.parametrize("start", ["static", "textureless"])
+def test_static_or_textureless_start_does_not_crash(sequence, start):
+    tracker = Tracker(TrackerConfig(keyframe_threshold=2.0), sequence.intrinsics.as_array())
+    first = sequence.image(0)
+    blank = np.full_like(first, 128)
+    for i in range(10):
+        tracker(float(i), first if start == "static" else blank)
+    for i in range(10, 40):
+        tracker(float(i), sequence.image(i - 10))
+    trajectory, _ = tracker.terminate()
+    assert len(trajectory.world_from_cam) == 40 and np.isfinite(trajectory.world_from_cam).all()
+    # Frames 10.. are the sequence's frames 0..29.
+    assert ate_rmse(trajectory.world_from_cam[10:], sequence.gt_poses()[:30], trajectory.timestamps[10:]) < 0.03
+
+
+def test_frames_of_changing_size_are_refused(sequence):
+    tracker = Tracker(TrackerConfig(), sequence.intrinsics.as_array())
+    tracker(0.0, sequence.image(0))
+    with pytest.raises(ValueError, match="differs from the first frame"):
+        tracker(1.0, sequence.image(1)[:100])
+
+
+def test_cli_writes_tum_and_reports_ate(sequence, tmp_path):
+    out = tmp_path / "traj.txt"
+    result = run_command(["nerfvo-track", str(sequence.root), "--out", str(out), "--gt", "--plot",
+                          str(tmp_path / "t.png"), "--end", "40", "--tracker.keyframe-threshold", "2"], cwd=tmp_path)
+    assert result.returncode == 0, result.stdout + result.stderr
+    rows = np.loadtxt(out)
+    assert rows.shape == (40, 8)
+    assert np.allclose(rows[:, 0], np.arange(40))  # the dataset's frame numbers
+    assert np.allclose(np.linalg.norm(rows[:, 4:], axis=1), 1.0)  # qx qy qz qw, unit
+    assert np.allclose(rows[0, 1:], [0, 0, 0, 0, 0, 0, 1])  # the first camera is the world (qw last)
+    assert "ATE RMSE" in result.stdout and (tmp_path / "t.png").stat().st_size > 1000
+    assert "fps" in result.stdout
+
+
+def test_cli_bad_input(sequence, tmp_path):
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for i in range(20):
+        cv2.imwrite(str(folder / f"{i:04d}.png"), sequence.image(i)[..., ::-1])
+    (folder / "calib.txt").write_text("100 100 80\n")
+    result = run_command(["nerfvo-track", str(folder), "--out", str(tmp_path / "a.txt")], cwd=tmp_path)
+    assert result.returncode != 0 and "calib.txt: expected 4 or 8 or 9 numbers, found 3" in result.stderr
+    assert "Traceback" not in result.stdout + result.stderr
+    (folder / "calib.txt").write_text("144 144 79.5 59.5\n")
+    few = tmp_path / "few"
+    shutil.copytree(folder, few)
+    for p in sorted(few.glob("*.png"))[5:]:
+        p.unlink()
+    result = run_command(["nerfvo-track", str(few), "--out", str(tmp_path / "b.txt")], cwd=tmp_path)
+    assert result.returncode != 0 and "fewer than the 8" in result.stderr
+    (folder / "0015.png").write_bytes(b"broken")
+    out = tmp_path / "c.txt"
+    result = run_command(["nerfvo-track", str(folder), "--out", str(out)], cwd=tmp_path)
+    assert result.returncode != 0 and "0015.png: unreadable or corrupt" in result.stderr
+    assert np.loadtxt(out).shape == (15, 8)  # the poses computed before the bad frame were written

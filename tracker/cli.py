@@ -1,0 +1,138 @@
+"""`nerfvo-track DATA --out traj.txt`: tracking alone, on any sequence the dataparsers read."""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Optional, Tuple
+
+import numpy as np
+import tyro
+from rich.console import Console
+from rich.logging import RichHandler
+from rich.progress import Progress
+
+from tracker.config import TrackerConfig
+from tracker.tracker import Tracker, Trajectory
+from tracker.trajectory_io import ate_rmse, write_tum
+
+CONSOLE = Console()
+SAVE_EVERY = 50
+"""Frames between writes of the trajectory so far (so that nothing computed is lost)."""
+
+
+@dataclass
+class TrackArgs:
+    """Runs the sparse patch visual odometry on a sequence and writes its trajectory in the TUM format."""
+
+    data: tyro.conf.Positional[Path]
+    """Sequence folder or video (any layout the project reads; a plain folder needs calib.txt: fx fy cx cy [k1 k2 p1 p2 [k3]])."""
+    out: Path = Path("traj.txt")
+    """Trajectory file (TUM: timestamp tx ty tz qx qy qz qw, camera-to-world)."""
+    plot: Optional[Path] = None
+    """Draw the trajectory (top view), against ground truth where the data has it, to this image."""
+    gt: bool = False
+    """Print the ATE RMSE (Sim(3)-aligned, evo) against the sequence's ground truth."""
+    format: str = "auto"
+    """Dataset layout; 'auto' detects it."""
+    calibration: Optional[Path] = None
+    """Calibration file for an image folder or video (default: calib.txt beside the frames)."""
+    start: int = 0
+    end: Optional[int] = None
+    stride: int = 1
+    resize: Optional[Tuple[int, int]] = None
+    """Resize frames to (width, height) before tracking."""
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+
+
+def plot_trajectory(path: Path, trajectory: Trajectory, gt_world_from_cam: Optional[np.ndarray]) -> None:
+    """Top view, aligned to ground truth by Sim(3) where it is given."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    est = trajectory.world_from_cam[:, :3, 3]
+    fig, ax = plt.subplots(figsize=(6, 6))
+    if gt_world_from_cam is not None:
+        from evo.core.trajectory import PoseTrajectory3D
+
+        valid = np.all(np.isfinite(gt_world_from_cam.reshape(len(gt_world_from_cam), -1)), axis=1)
+        e = PoseTrajectory3D(poses_se3=list(trajectory.world_from_cam[valid]), timestamps=trajectory.timestamps[valid])
+        g = PoseTrajectory3D(poses_se3=list(gt_world_from_cam[valid]), timestamps=trajectory.timestamps[valid])
+        e.align(g, correct_scale=True)
+        est, ref = e.positions_xyz, g.positions_xyz
+    # The two axes of largest extent: the floor plane, whatever the world's up axis is.
+    a, b = np.sort(np.argsort(-(ref if gt_world_from_cam is not None else est).std(0))[:2])
+    ax.plot(est[:, a], est[:, b], "b-", label="nerfvo-track")
+    if gt_world_from_cam is not None:
+        ax.plot(ref[:, a], ref[:, b], "k--", label="ground truth")
+    ax.set_xlabel("xyz"[a])
+    ax.set_ylabel("xyz"[b])
+    ax.axis("equal")
+    ax.legend()
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+
+
+def main(args: TrackArgs) -> int:
+    from dataparsers.detect import open_stream
+    from dataparsers.stream import DataError
+
+    try:
+        stream = open_stream(args.data, args.format, args.start, args.end, args.stride, args.resize, args.calibration)
+    except DataError as err:
+        print(f"nerfvo-track: {err}", file=sys.stderr)
+        return 2
+    if len(stream) < args.tracker.init_frames:
+        print(
+            f"nerfvo-track: {args.data}: {len(stream)} frames, fewer than the {args.tracker.init_frames} "
+            "that initialisation needs", file=sys.stderr,
+        )
+        return 2
+    tracker = Tracker(args.tracker, stream.intrinsics.as_array())
+    start = time.perf_counter()
+    failed: Optional[str] = None
+    with Progress(console=CONSOLE, transient=True) as progress:
+        task = progress.add_task("tracking", total=len(stream))
+        for i in range(len(stream)):
+            try:
+                image = stream.image(i)
+            except DataError as err:
+                failed = str(err)
+                break
+            tracker(stream.records[i].timestamp, image)
+            progress.update(task, completed=i + 1)
+            if (i + 1) % SAVE_EVERY == 0:
+                trajectory = tracker.trajectory()
+                write_tum(args.out, trajectory.timestamps, trajectory.world_from_cam, trajectory.lost)
+    trajectory, _ = tracker.terminate()
+    elapsed = time.perf_counter() - start
+    write_tum(args.out, trajectory.timestamps, trajectory.world_from_cam, trajectory.lost)
+    count = len(trajectory.timestamps)
+    CONSOLE.print(
+        f"tracked {count} frames in {elapsed:.1f} s ({count / max(elapsed, 1e-9):.1f} fps), "
+        f"{int(trajectory.keyframe.sum())} keyframes, {int(trajectory.lost.sum())} lost; wrote {args.out}"
+    )
+    if failed is not None:
+        print(f"nerfvo-track: {failed} (the {count} poses before it are written to {args.out})", file=sys.stderr)
+        return 2
+    gt = stream.gt_poses()[:count] if stream.has_gt_poses else None
+    if args.gt:
+        if gt is None:
+            CONSOLE.print(f"[yellow]{args.data}: no ground truth, no ATE")
+        else:
+            ate = ate_rmse(trajectory.world_from_cam, gt, trajectory.timestamps)
+            CONSOLE.print(f"ATE RMSE (Sim(3)-aligned): {ate:.4f} m")
+    if args.plot is not None:
+        plot_trajectory(args.plot, trajectory, gt)
+        CONSOLE.print(f"plot: {args.plot}")
+    return 0
+
+
+def entrypoint() -> None:
+    logging.basicConfig(level=logging.INFO, format="%(message)s", handlers=[RichHandler(console=CONSOLE)])
+    raise SystemExit(main(tyro.cli(TrackArgs)))
