@@ -33,6 +33,9 @@ class NerfVOTrainerConfig(TrainerConfig):
         datamanager = self.pipeline.datamanager
         if datamanager.data is not None:  # the --data alias
             datamanager.dataparser.data = datamanager.data
+        if datamanager.dataparser.run_dir is None:
+            # Tracking results live beside config.yml, so that ns-viewer / ns-export read them back.
+            datamanager.dataparser.run_dir = self.get_base_dir()
         try:
             datamanager.dataparser.open()
         except DataError as err:

@@ -24,11 +24,18 @@ def trained_run(tiny_sequence, tmp_path_factory):
     return out / "t" / "nerfvo" / "run", result
 
 
-def test_train_writes_a_checkpoint_and_says_it_uses_ground_truth(trained_run):
+def test_train_tracks_then_writes_a_checkpoint(trained_run, tiny_sequence):
     run, result = trained_run
     checkpoints = list((run / "nerfstudio_models").glob("step-*.ckpt"))
     assert len(checkpoints) == 1
-    assert "ground-truth poses" in result.stdout
+    # The poses come from the tracker, not from the sequence's ground truth.
+    assert "nerfvo: tracked 12 frames" in result.stdout and "ground-truth" not in result.stdout
+    rows = np.loadtxt(run / "trajectory_tracking.txt")
+    assert rows.shape == (12, 8)
+    gt = np.loadtxt(tiny_sequence / "traj.txt").reshape(-1, 4, 4)
+    assert not np.allclose(rows[:, 1:4], gt[:, :3, 3], atol=1e-3)  # the tracker's own world (first camera)
+    keyframes = np.loadtxt(run / "keyframes.txt", ndmin=2)
+    assert len(keyframes) >= 2
     config = yaml.load((run / "config.yml").read_text(), Loader=yaml.Loader)
     # Without a GPU the CPU profile is chosen, and the saved config says so (loading it rebuilds the same model).
     assert config.profile == "cpu"
@@ -45,6 +52,7 @@ def test_export_writes_a_mesh(trained_run, tmp_path):
         cwd=tmp_path,
     )
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert "nerfvo: tracked" not in result.stdout  # the finished run's tracking is read back, not redone
     mesh = trimesh.load(tmp_path / "tsdf_mesh.ply", force="mesh")
     assert len(mesh.vertices) > 0 and np.isfinite(mesh.vertices).all()
 
@@ -60,6 +68,16 @@ def _train_expect_error(data, cwd):
 def test_missing_data_is_one_clear_line(tmp_path):
     line = _train_expect_error(tmp_path / "does" / "not" / "exist", tmp_path)
     assert "does/not/exist" in line and "no such file" in line
+
+
+def test_ground_truth_oracle_mode_says_so(tiny_sequence, tmp_path):
+    result = run_command(
+        ["ns-train", "nerfvo", "--data", str(tiny_sequence), "--output-dir", str(tmp_path), "--max-num-iterations",
+         "1", "--vis", "tensorboard", "--pipeline.datamanager.dataparser.pose-source", "ground-truth"],
+        cwd=tmp_path,
+    )
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    assert "ground-truth poses" in result.stdout and "nerfvo: tracked" not in result.stdout
 
 
 def test_folder_without_frames_is_one_clear_line(tmp_path):

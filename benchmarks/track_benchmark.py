@@ -1,0 +1,81 @@
+"""Tracking benchmark: ATE RMSE (Sim(3), evo) and fps of nerfvo-track's tracker, and of COLMAP as the peer.
+
+    .venv/bin/python benchmarks/track_benchmark.py [--frames 300] [--colmap] [--keyframe-threshold 4]
+
+Sequences: three synthetic rooms (seeds 0, 1, 2; 320x240) and the 7-Scenes frames in ../shared/data (at 320x240).
+Prints a markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from dataparsers.detect import open_stream
+from dataparsers.synthetic.writer import generate_sequence
+from tracker.config import TrackerConfig
+from tracker.tracker import Tracker
+from tracker.trajectory_io import ate_rmse
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def sequences(frames: int, cache: Path):
+    for seed in (0, 1, 2):
+        root = cache / f"synthetic-seed{seed}-{frames}"
+        if not (root / "traj.txt").is_file():
+            generate_sequence(root, frames, 320, 240, seed)
+        yield f"synthetic seed {seed}", open_stream(root)
+    sevenscenes = REPO.parent / "shared" / "data" / "7scenes-redkitchen-0000-0399"
+    if sevenscenes.is_dir():
+        yield "7-Scenes redkitchen 0-399", open_stream(sevenscenes, resize=(320, 240))
+
+
+def run_tracker(stream, config: TrackerConfig):
+    images = [stream.image(i) for i in range(len(stream))]  # decode outside the timing, as a camera would
+    tracker = Tracker(config, stream.intrinsics.as_array())
+    start = time.perf_counter()
+    for record, image in zip(stream.records, images):
+        tracker(record.timestamp, image)
+    trajectory, _ = tracker.terminate()
+    seconds = time.perf_counter() - start
+    ate = ate_rmse(trajectory.world_from_cam, stream.gt_poses(), trajectory.timestamps)
+    return ate, len(images) / seconds, int(trajectory.keyframe.sum()), int(trajectory.lost.sum())
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument("--colmap", action="store_true", help="also run COLMAP (needs pycolmap)")
+    parser.add_argument("--keyframe-threshold", type=float, default=TrackerConfig.keyframe_threshold)
+    parser.add_argument("--cache", type=Path, default=REPO / "data" / "bench")
+    args = parser.parse_args()
+    config = replace(TrackerConfig(), keyframe_threshold=args.keyframe_threshold)
+    rows = ["| sequence | frames | nerfvo ATE (m) | nerfvo fps | keyframes | lost | COLMAP ATE (m) | COLMAP registered | COLMAP fps |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for name, stream in sequences(args.frames, args.cache):
+        ate, fps, keyframes, lost = run_tracker(stream, config)
+        colmap = ["-", "-", "-"]
+        if args.colmap:
+            from benchmarks.colmap_peer import run_colmap
+
+            registered, poses, seconds = run_colmap(stream)
+            if registered.sum() >= 3:
+                c_ate = ate_rmse(poses[registered], stream.gt_poses()[registered], stream.timestamps[registered])
+                colmap = [f"{c_ate:.4f}", f"{registered.sum()}/{len(stream)}", f"{len(stream) / seconds:.2f}"]
+            else:
+                colmap = ["failed", f"{registered.sum()}/{len(stream)}", f"{len(stream) / seconds:.2f}"]
+        rows.append(f"| {name} | {len(stream)} | {ate:.4f} | {fps:.1f} | {keyframes} | {lost} | " + " | ".join(colmap) + " |")
+        print(rows[-1], flush=True)
+    print(f"\nkeyframe threshold {config.keyframe_threshold}, {config.patches_per_frame} patches per frame; "
+          f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB\n")
+    print("\n".join(rows))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,79 @@
+"""Runs the tracker over a frame stream for the mapper and keeps its results in the run directory.
+
+The run directory holds `trajectory_tracking.txt` (TUM, every frame) and `keyframes.txt` (stream positions of the
+keyframes, with the median patch depth of each); loading a finished run reads them back instead of tracking again."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from rich.progress import Progress
+
+from dataparsers.stream import FrameStream
+from tracker.config import TrackerConfig
+from tracker.events import KeyframeEvent
+from tracker.tracker import Tracker
+from tracker.trajectory_io import write_tum
+
+
+@dataclass(frozen=True)
+class TrackingResult:
+    world_from_cam: np.ndarray
+    """(N, 4, 4) every frame's camera-to-world (OpenCV axes) in the tracker's world"""
+    keyframes: np.ndarray
+    """(K,) stream positions of the keyframes"""
+    keyframe_median_depth: np.ndarray
+    """(K,) median patch depth of each keyframe (tracker units)"""
+    fps: float
+
+
+def _write_keyframes(path: Path, keyframes: np.ndarray, depth: np.ndarray) -> None:
+    lines = ["# stream_position median_patch_depth"] + [f"{k} {d:.6f}" for k, d in zip(keyframes, depth)]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def track_stream(stream: FrameStream, config: TrackerConfig, run_dir: Path, console=None) -> TrackingResult:
+    """Tracks every frame, writing the trajectory so far every 50 frames and at the end."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    tracker = Tracker(config, stream.intrinsics.as_array())
+    depth: dict[int, float] = {}
+    start = time.perf_counter()
+
+    def take(events) -> None:
+        for event in events:
+            if isinstance(event, KeyframeEvent):
+                depth[event.frame_index] = float(np.median(event.patch_depth))
+
+    with Progress(console=console, transient=True) as progress:
+        task = progress.add_task("tracking", total=len(stream))
+        for i, record in enumerate(stream.records):
+            take(tracker(record.timestamp, stream.image(i)))
+            progress.update(task, completed=i + 1)
+            if (i + 1) % 50 == 0:
+                partial = tracker.trajectory()
+                write_tum(run_dir / "trajectory_tracking.txt", partial.timestamps, partial.world_from_cam, partial.lost)
+    trajectory, last = tracker.terminate()
+    take(last)
+    fps = len(stream) / (time.perf_counter() - start)
+    write_tum(run_dir / "trajectory_tracking.txt", trajectory.timestamps, trajectory.world_from_cam, trajectory.lost)
+    keyframes = np.array(sorted(k for k in depth if trajectory.keyframe[k]), np.int64)
+    median_depth = np.array([depth[k] for k in keyframes])
+    _write_keyframes(run_dir / "keyframes.txt", keyframes, median_depth)
+    return TrackingResult(trajectory.world_from_cam, keyframes, median_depth, fps)
+
+
+def load_tracking(run_dir: Path, count: int) -> TrackingResult:
+    """Reads a finished run's tracking results (for ns-viewer / ns-export)."""
+    from scipy.spatial.transform import Rotation
+
+    rows = np.loadtxt(run_dir / "trajectory_tracking.txt", comments="#", ndmin=2)
+    if len(rows) != count:
+        raise ValueError(f"{run_dir / 'trajectory_tracking.txt'}: {len(rows)} poses for {count} frames")
+    poses = np.tile(np.eye(4), (count, 1, 1))
+    poses[:, :3, :3] = Rotation.from_quat(rows[:, 4:8]).as_matrix()
+    poses[:, :3, 3] = rows[:, 1:4]
+    kf = np.loadtxt(run_dir / "keyframes.txt", comments="#", ndmin=2)
+    return TrackingResult(poses, kf[:, 0].astype(np.int64), kf[:, 1], float("nan"))
