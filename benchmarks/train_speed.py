@@ -1,0 +1,80 @@
+"""Seconds per mapping (nerfacto) training iteration on this machine, for each profile, and peak memory.
+
+    .venv/bin/python benchmarks/train_speed.py DATA [--iterations 10] [--profiles cpu paper]
+
+Each profile runs in its own process (so that peak RSS is its own), on the sequence's ground-truth poses (the poses
+do not change the cost of an iteration), with the rays per batch the profile sets unless --rays is given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+def measure(data: Path, profile: str, iterations: int, rays: int | None) -> dict:
+    import torch
+    from nerfstudio.engine.optimizers import Optimizers
+
+    from nerfvo_method.method import build_method
+    from nerfvo_method.profiles import resolve_profile
+
+    config = build_method().config
+    config.pipeline.datamanager.dataparser.data = data
+    config.pipeline.datamanager.dataparser.pose_source = "ground-truth"
+    resolve_profile(config, profile)
+    config.machine.device_type = "cpu"
+    if rays is not None:
+        config.pipeline.datamanager.train_num_rays_per_batch = rays
+    pipeline = config.pipeline.setup(device="cpu", test_mode="val")
+    pipeline.train()
+    optimizers = Optimizers(config.optimizers, pipeline.get_param_groups())
+    times = []
+    for step in range(iterations + 2):
+        start = time.perf_counter()
+        optimizers.zero_grad_all()
+        _, loss_dict, _ = pipeline.get_train_loss_dict(step)
+        loss = sum(loss_dict.values())
+        loss.backward()
+        optimizers.optimizer_step_all()
+        times.append(time.perf_counter() - start)
+    times = times[2:]  # warm-up
+    return {
+        "profile": profile,
+        "rays": config.pipeline.datamanager.train_num_rays_per_batch,
+        "seconds_per_iteration": sum(times) / len(times),
+        "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "threads": torch.get_num_threads(),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("data", type=Path)
+    parser.add_argument("--iterations", type=int, default=10)
+    parser.add_argument("--profiles", nargs="+", default=["cpu", "paper"])
+    parser.add_argument("--rays", type=int, default=None)
+    parser.add_argument("--one", default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.one:
+        print(json.dumps(measure(args.data, args.one, args.iterations, args.rays)))
+        return
+    rows = []
+    for profile in args.profiles:
+        cmd = [sys.executable, __file__, str(args.data), "--iterations", str(args.iterations), "--one", profile]
+        if args.rays:
+            cmd += ["--rays", str(args.rays)]
+        out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1]
+        rows.append(json.loads(out))
+    print("| profile | rays | s / iteration | peak RSS (MiB) |\n| --- | --- | --- | --- |")
+    for r in rows:
+        print(f"| {r['profile']} | {r['rays']} | {r['seconds_per_iteration']:.3f} | {r['peak_rss_mib']:.0f} |")
+
+
+if __name__ == "__main__":
+    main()
