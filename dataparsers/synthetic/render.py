@@ -2,35 +2,25 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import trimesh
 
+from dataparsers.stream import Intrinsics
 from dataparsers.synthetic.scene import RoomScene, sample_texture
 
 
-@dataclass(frozen=True)
-class PinholeCamera:
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
+def default_camera(width: int, height: int) -> Intrinsics:
+    """A camera of about 58 degrees horizontal field of view, principal point at the image centre."""
+    f = 0.9 * width
+    return Intrinsics(width, height, f, f, (width - 1) / 2.0, (height - 1) / 2.0)
 
-    @staticmethod
-    def default(width: int, height: int) -> "PinholeCamera":
-        """A camera of about 58 degrees horizontal field of view, principal point at the image centre."""
-        f = 0.9 * width
-        return PinholeCamera(width, height, f, f, (width - 1) / 2.0, (height - 1) / 2.0)
 
-    def ray_directions_cam(self) -> np.ndarray:
-        """(H*W, 3) unnormalised ray directions with z = 1, OpenCV axes, row-major pixel order."""
-        v, u = np.mgrid[0 : self.height, 0 : self.width].astype(np.float64)
-        x = (u - self.cx) / self.fx
-        y = (v - self.cy) / self.fy
-        return np.stack([x, y, np.ones_like(x)], -1).reshape(-1, 3)
+def ray_directions_cam(camera: Intrinsics) -> np.ndarray:
+    """(H*W, 3) unnormalised ray directions with z = 1, OpenCV axes, row-major pixel order."""
+    v, u = np.mgrid[0 : camera.height, 0 : camera.width].astype(np.float64)
+    x = (u - camera.cx) / camera.fx
+    y = (v - camera.cy) / camera.fy
+    return np.stack([x, y, np.ones_like(x)], -1).reshape(-1, 3)
 
 
 def make_intersector(mesh: trimesh.Trimesh):
@@ -45,13 +35,13 @@ def make_intersector(mesh: trimesh.Trimesh):
         return RayMeshIntersector(mesh)
 
 
-def cast_depth(intersector, world_from_cam: np.ndarray, camera: PinholeCamera):
+def cast_depth(intersector, world_from_cam: np.ndarray, camera: Intrinsics):
     """Casts one ray per pixel.
 
     Returns z-depth (H, W) in metres (0 where nothing is hit), the hit points (N, 3), the hit triangle indices (N,)
     and the flat pixel indices (N,) of the hits.
     """
-    dirs_cam = camera.ray_directions_cam()
+    dirs_cam = ray_directions_cam(camera)
     rot, centre = world_from_cam[:3, :3], world_from_cam[:3, 3]
     dirs_world = dirs_cam @ rot.T
     norms = np.linalg.norm(dirs_world, axis=1, keepdims=True)
@@ -65,7 +55,7 @@ def cast_depth(intersector, world_from_cam: np.ndarray, camera: PinholeCamera):
     return depth.reshape(camera.height, camera.width), locations, index_tri, index_ray
 
 
-def render_frame(scene: RoomScene, intersector, world_from_cam: np.ndarray, camera: PinholeCamera):
+def render_frame(scene: RoomScene, intersector, world_from_cam: np.ndarray, camera: Intrinsics):
     """Renders colour (H, W, 3) uint8 RGB and z-depth (H, W) float metres."""
     depth, points, tri, ray = cast_depth(intersector, world_from_cam, camera)
     normals = scene.mesh.face_normals[tri]

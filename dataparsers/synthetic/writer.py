@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from dataparsers.synthetic.render import PinholeCamera, handheld_path, make_intersector, render_frame
+from dataparsers.synthetic.render import default_camera, handheld_path, make_intersector, render_frame
 from dataparsers.synthetic.scene import build_room
 
 DEPTH_SCALE = 6553.5
@@ -29,7 +29,7 @@ def generate_sequence(
     results = out / "results"
     results.mkdir(parents=True, exist_ok=True)
     scene = build_room(seed)
-    camera = PinholeCamera.default(width, height)
+    camera = default_camera(width, height)
     intersector = make_intersector(scene.mesh)
     poses = handheld_path(num_frames, seed)
     for i, world_from_cam in enumerate(poses):

@@ -6,7 +6,8 @@ import cv2
 import numpy as np
 import trimesh
 
-from dataparsers.synthetic.render import PinholeCamera, cast_depth, handheld_path, make_intersector
+from dataparsers.stream import Intrinsics
+from dataparsers.synthetic.render import cast_depth, default_camera, handheld_path, make_intersector
 from dataparsers.synthetic.writer import DEPTH_SCALE, generate_sequence
 
 
@@ -24,7 +25,7 @@ def test_layout_and_depth_agree_with_a_recast_of_the_mesh(tiny_sequence):
         assert np.isclose(np.linalg.det(pose[:3, :3]), 1.0, atol=1e-6)
     # Re-cast the saved mesh from the saved poses and compare with the saved depth PNGs.
     mesh = trimesh.load(root / "mesh.ply", force="mesh")
-    camera = PinholeCamera(cam["width"], cam["height"], cam["fx"], cam["fy"], cam["cx"], cam["cy"])
+    camera = Intrinsics(cam["width"], cam["height"], cam["fx"], cam["fy"], cam["cx"], cam["cy"])
     intersector = make_intersector(mesh)
     for i in (0, 5, 11):
         saved = cv2.imread(str(root / "results" / f"depth{i:06d}.png"), cv2.IMREAD_ANYDEPTH) / cam["depth_scale"]
@@ -42,7 +43,7 @@ def test_depth_is_z_depth_of_a_known_wall():
     box.invert()
     world_from_cam = np.eye(4)
     world_from_cam[:3, :3] = np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], float)  # OpenCV: z forward = world +x
-    depth, *_ = cast_depth(make_intersector(box), world_from_cam, PinholeCamera.default(32, 24))
+    depth, *_ = cast_depth(make_intersector(box), world_from_cam, default_camera(32, 24))
     assert np.allclose(depth, 5.0, atol=1e-6)
 
 
