@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import resource
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -62,6 +63,7 @@ def main() -> None:
         ate, fps, keyframes, lost = run_tracker(stream, config)
         colmap = ["-", "-", "-"]
         if args.colmap:
+            sys.path.insert(0, str(REPO))
             from benchmarks.colmap_peer import run_colmap
 
             registered, poses, seconds = run_colmap(stream)

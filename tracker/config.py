@@ -26,6 +26,9 @@ class TrackerConfig:
     """The frame this many back is tested for removal."""
     keyframe_threshold: float = 15.0
     """Mean flow (pixels at 1/4 of the input resolution, as DPVO's) below which that frame is removed."""
+    backward_edges: int = 13
+    """The new frame's patches connect to this many previous frames (DPVO: the whole lifetime). Old patches always
+    connect to the new frame."""
     motion_damping: float = 0.5
     """Damping of the constant-velocity motion model that starts each new pose."""
     init_frames: int = 8
@@ -42,6 +45,8 @@ class TrackerConfig:
     """Pyramid levels above the base image for Lucas-Kanade."""
     forward_backward_px: float = 1.0
     """A correspondence whose forward-backward error exceeds this gets no weight."""
+    pose_damping: float = 1.0
+    """Constant Levenberg damping added to the reduced pose system's diagonal (DPVO: 1.0)."""
     huber_px: float = 2.0
     """Huber threshold on reprojection residuals."""
     min_good_edges: int = 24

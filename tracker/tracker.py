@@ -242,7 +242,8 @@ class Tracker:
         good = 0
         for slot in range(max(0, new - self.config.patch_lifetime), new):
             good += self._measure(slot, new)
-            good += self._measure(new, slot)
+            if slot >= new - self.config.backward_edges:
+                good += self._measure(new, slot)
         return good
 
     def _remove_edges(self, keep: np.ndarray) -> None:
@@ -284,7 +285,7 @@ class Tracker:
             return
         poses, inv_depth, _ = bundle_adjust(
             problem, self.cam_from_world[:n].clone(), self.inv_depth[:n].reshape(n * M).clone(),
-            iterations=iterations, huber=self.config.huber_px,
+            iterations=iterations, huber=self.config.huber_px, ep=self.config.pose_damping,
         )
         self.cam_from_world[:n] = poses
         self.inv_depth[:n] = inv_depth.reshape(n, M)

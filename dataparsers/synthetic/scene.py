@@ -13,10 +13,10 @@ import cv2
 import numpy as np
 import trimesh
 
-TEXTURE_SIZE = 512
+TEXTURE_SIZE = 1024
 """Texels along each side of a material's texture."""
-TEXTURE_METRES = 2.0
-"""World extent that one texture tile covers (so one texel is about 4 mm)."""
+TEXTURE_METRES = 6.0
+"""World extent that one texture tile covers: no wall shows a repeat (one texel is about 6 mm)."""
 
 
 @dataclass(frozen=True)
