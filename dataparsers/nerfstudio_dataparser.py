@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Optional, Tuple, Type
@@ -49,19 +50,98 @@ class NerfVODataParserConfig(DataParserConfig):
     """Where the tracking results are written (set by ns-train to the run's folder) and read back from on load."""
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     """Settings of the tracker."""
+    dense_prior: Literal["auto", "mvs", "sparse", "ground-truth", "none"] = "auto"
+    """Dense depth/normal prior per keyframe: 'mvs' (plane-sweep stereo with the neighbouring keyframes), 'sparse'
+    (the patch depths alone), 'ground-truth' (the dataset's depth, an oracle), 'none'; 'auto': 'mvs' with the
+    tracker's poses, 'none' with ground-truth poses."""
+    alignment: Optional[Literal["none", "min-max", "least-squares", "gaussian", "gaussian-relaxed"]] = None
+    """Alignment of the dense depth to the patch depths; None: the backend's default (mvs and sparse are at the
+    tracker's scale already, ground truth is scaled by least squares)."""
+    mvs_neighbours: int = 4
+    """Keyframes nearest in time that multi-view stereo matches against."""
 
     def open(self) -> FrameStream:
         return open_stream(self.data, self.format, self.start, self.end, self.stride, self.resize, self.calibration)
 
 
+@dataclass(frozen=True)
+class NerfPrior:
+    """A keyframe's dense prior in the NeRF's frame: distances scaled, normals rotated into the NeRF's world."""
+
+    depth: torch.Tensor
+    """(H, W, 1) z-depth in NeRF units (0: none)"""
+    depth_mask: torch.Tensor
+    """(H, W, 1) bool"""
+    normal: torch.Tensor
+    """(H, W, 3) unit normals in the NeRF's world frame"""
+    normal_mask: torch.Tensor
+    """(H, W, 1) bool"""
+
+
 @dataclass
 class NerfVODataParser(DataParser):
-    """Builds nerfstudio cameras for a frame stream.
-
-    Until the tracker drives the mapping, the poses are the sequence's ground truth (said on the console)."""
+    """Builds nerfstudio cameras for a frame stream: the tracker's keyframes at its poses (or, as an oracle, every
+    frame at its ground-truth pose), with a dense depth/normal prior per keyframe."""
 
     config: NerfVODataParserConfig
     _tracking: Optional[object] = None
+    _priors: Optional[dict] = None
+
+    def _backend(self) -> str:
+        if self.config.dense_prior != "auto":
+            return self.config.dense_prior
+        return "mvs" if self.config.pose_source == "tracker" else "none"
+
+    def _dense_priors(self, stream: FrameStream, poses: np.ndarray, keyframes: np.ndarray) -> dict:
+        """Dense prior of every keyframe (stream position -> DensePrior), computed once and kept in the run folder."""
+        from nerfvo_method.geometry.priors import DensePrior, KeyframeView, dense_prior
+
+        backend = self._backend()
+        if self._priors is not None or backend == "none":
+            return self._priors or {}
+        if backend in ("mvs", "sparse") and self.config.pose_source != "tracker":
+            raise DataError(f"{stream.root}: the '{backend}' prior needs the tracker's patches (--pose-source tracker)")
+        folder = self.config.run_dir / "keyframe_priors" if self.config.run_dir is not None else None
+        intr = stream.intrinsics.as_array()
+        patches = self._tracking.patches if self._tracking is not None else {}
+        views = {}
+
+        def view(k: int) -> KeyframeView:
+            if k not in views:
+                uv, depth = patches.get(k, (np.zeros((0, 2)), np.zeros(0)))
+                views[k] = KeyframeView(stream.image(k), intr, poses[k], uv, depth)
+            return views[k]
+
+        priors = {}
+        start = time.perf_counter()
+        for n, k in enumerate(keyframes):
+            k = int(k)
+            cached = folder / f"{k:06d}.npz" if folder is not None else None
+            if cached is not None and cached.is_file():
+                data = np.load(cached)
+                priors[k] = DensePrior(data["depth"].astype(np.float32), data["depth_confidence"],
+                                       data["normal"].astype(np.float32), data["normal_confidence"])
+                continue
+            order = np.argsort(np.abs(keyframes - k), kind="stable")
+            neighbours = [view(int(j)) for j in keyframes[order] if j != k][: self.config.mvs_neighbours]
+            gt_depth = stream.gt_depth(k) if backend == "ground-truth" else None
+            if backend == "ground-truth" and gt_depth is None:
+                raise DataError(f"{stream.root}: no ground-truth depth for the 'ground-truth' prior")
+            alignment = self.config.alignment
+            if backend == "ground-truth" and self.config.pose_source == "ground-truth":
+                alignment = alignment or "none"  # metric depth for metric poses
+            prior = dense_prior(backend, view(k), neighbours, gt_depth=gt_depth, alignment=alignment)
+            priors[k] = prior
+            if cached is not None:
+                cached.parent.mkdir(parents=True, exist_ok=True)
+                np.savez_compressed(cached, depth=prior.depth.astype(np.float16), normal=prior.normal.astype(np.float16),
+                                    depth_confidence=prior.depth_confidence, normal_confidence=prior.normal_confidence)
+        if priors:
+            coverage = np.mean([p.depth_confidence.mean() for p in priors.values()])
+            CONSOLE.print(f"nerfvo: {backend} dense priors for {len(priors)} keyframes "
+                          f"({coverage:.0%} of pixels confident) in {time.perf_counter() - start:.1f} s")
+        self._priors = priors
+        return priors
 
     def _ground_truth(self, stream: FrameStream):
         if not stream.has_gt_poses:
@@ -94,6 +174,18 @@ class NerfVODataParser(DataParser):
         extent = float(np.median(result.keyframe_median_depth))
         return result.world_from_cam, result.keyframes, extent
 
+    @staticmethod
+    def _prior_in_nerf(prior, world_from_cam: np.ndarray, transform: SceneTransform) -> NerfPrior:
+        rotation = transform.rotation @ world_from_cam[:3, :3]
+        normal = prior.normal.reshape(-1, 3) @ rotation.T
+        h, w = prior.depth.shape
+        return NerfPrior(
+            depth=torch.from_numpy(prior.depth * transform.scale).float()[..., None],
+            depth_mask=torch.from_numpy(prior.depth_confidence)[..., None],
+            normal=torch.from_numpy(normal.reshape(h, w, 3)).float(),
+            normal_mask=torch.from_numpy(prior.normal_confidence)[..., None],
+        )
+
     def _generate_dataparser_outputs(self, split: str = "train", **kwargs) -> DataparserOutputs:
         stream = self.config.open()
         if self.config.pose_source == "ground-truth":
@@ -101,7 +193,10 @@ class NerfVODataParser(DataParser):
         else:
             poses, indices, extent = self._tracked(stream)
         transform = SceneTransform.from_cameras(poses[indices], scene_extent=extent)
-        if split != "train":
+        priors = {}
+        if split == "train":
+            priors = self._dense_priors(stream, poses, indices)
+        else:
             indices = indices[:: self.config.eval_every]
         nerf_from_cam = opencv_to_nerfstudio(transform.poses_to_nerf(poses[indices]))
         intr = stream.intrinsics
@@ -124,5 +219,11 @@ class NerfVODataParser(DataParser):
             scene_box=SceneBox(aabb=torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])),
             dataparser_transform=transform_3x4.float(),
             dataparser_scale=transform.scale,
-            metadata={"frame_stream": stream, "stream_indices": indices.tolist(), "scene_transform": transform},
+            metadata={
+                "frame_stream": stream,
+                "stream_indices": indices.tolist(),
+                "scene_transform": transform,
+                "dense_priors": [self._prior_in_nerf(priors[int(i)], poses[int(i)], transform) for i in indices]
+                if priors else None,
+            },
         )

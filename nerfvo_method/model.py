@@ -1,4 +1,4 @@
-"""NeRF-VO's model: nerfacto with NeRF-VO's field, trained offline-safe."""
+"""NeRF-VO's model: nerfacto plus the depth-KL and normal-consistency losses, trained offline-safe."""
 
 from __future__ import annotations
 
@@ -7,22 +7,38 @@ from typing import Type
 from unittest import mock
 
 import torchmetrics.image.lpip
+from nerfstudio.cameras.rays import RayBundle
 from nerfstudio.models import nerfacto
 from nerfstudio.models.nerfacto import NerfactoModel, NerfactoModelConfig
 
 from nerfvo_method.field import NerfVOField
+from nerfvo_method.losses import depth_kl_loss, normal_consistency_loss
 from nerfvo_method.offline import make_lpips
 
 
 @dataclass
 class NerfVOModelConfig(NerfactoModelConfig):
-    """nerfacto's configuration; the paper's values are the defaults (see `profiles.py` for the CPU profile)."""
+    """nerfacto's configuration plus NeRF-VO's losses; the paper's values are the defaults (see `profiles.py` for the
+    CPU profile)."""
 
     _target: Type = field(default_factory=lambda: NerfVOModel)
+    depth_loss_mult: float = 1e-3
+    """Weight of the depth-KL (DS-NeRF) loss against the aligned dense depth."""
+    depth_sigma: float = 1e-3
+    """Variance of the depth-KL loss's Gaussian, in NeRF units squared (the paper's 0.001)."""
+    normal_loss_mult: float = 1e-5
+    """Weight of the normal-consistency (MonoSDF) loss against the prior normals."""
+    predict_normals: bool = True
+    """Render normals from the density gradient (needed by the normal loss)."""
+
+
+def unshade_normals(shaded):
+    """nerfstudio's NormalsShader maps unit normals n in [-1, 1] to (n + 1) / 2; this is its exact inverse."""
+    return 2.0 * shaded - 1.0
 
 
 class NerfVOModel(NerfactoModel):
-    """nerfacto, built with `NerfVOField` and an LPIPS that never downloads."""
+    """nerfacto, built with `NerfVOField` and an LPIPS that never downloads, with NeRF-VO's extra losses."""
 
     config: NerfVOModelConfig
 
@@ -33,3 +49,33 @@ class NerfVOModel(NerfactoModel):
             torchmetrics.image.lpip, "LearnedPerceptualImagePatchSimilarity", make_lpips
         ):
             super().populate_modules()
+
+    def get_outputs(self, ray_bundle: RayBundle):
+        outputs = super().get_outputs(ray_bundle)
+        if "normals" in outputs:
+            # World-frame normals from the density gradient, in [-1, 1]: the ones the normal loss compares.
+            outputs["normals_world"] = unshade_normals(outputs["normals"])
+        if ray_bundle.metadata is not None and "directions_norm" in ray_bundle.metadata:
+            outputs["directions_norm"] = ray_bundle.metadata["directions_norm"]
+        return outputs
+
+    def get_loss_dict(self, outputs, batch, metrics_dict=None):
+        loss_dict = super().get_loss_dict(outputs, batch, metrics_dict)
+        if not self.training:
+            return loss_dict
+        if self.config.depth_loss_mult > 0 and "prior_depth" in batch and "directions_norm" in outputs:
+            z = batch["prior_depth"].to(self.device)
+            mask = batch["prior_depth_mask"].to(self.device) & (z > 0)
+            distance = z * outputs["directions_norm"]  # z-depth -> distance along the ray
+            levels = len(outputs["weights_list"])
+            loss = sum(
+                depth_kl_loss(w, s.frustums.starts, s.frustums.ends, distance, mask, self.config.depth_sigma)
+                for w, s in zip(outputs["weights_list"], outputs["ray_samples_list"])
+            )
+            loss_dict["depth_loss"] = self.config.depth_loss_mult * loss / levels
+        if self.config.normal_loss_mult > 0 and "prior_normal" in batch and "normals_world" in outputs:
+            mask = batch["prior_normal_mask"].to(self.device)
+            loss_dict["normal_loss"] = self.config.normal_loss_mult * normal_consistency_loss(
+                outputs["normals_world"], batch["prior_normal"].to(self.device), mask
+            )
+        return loss_dict

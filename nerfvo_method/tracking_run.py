@@ -1,7 +1,7 @@
 """Runs the tracker over a frame stream for the mapper and keeps its results in the run directory.
 
-The run directory holds `trajectory_tracking.txt` (TUM, every frame) and `keyframes.txt` (stream positions of the
-keyframes, with the median patch depth of each); loading a finished run reads them back instead of tracking again."""
+The run directory holds `trajectory_tracking.txt` (TUM, every frame), `keyframes.txt` (stream positions of the
+keyframes, with the median patch depth of each) and `keyframe_patches/NNNNNN.txt` (u v depth of each patch); loading a finished run reads them back instead of tracking again."""
 
 from __future__ import annotations
 
@@ -27,6 +27,8 @@ class TrackingResult:
     """(K,) stream positions of the keyframes"""
     keyframe_median_depth: np.ndarray
     """(K,) median patch depth of each keyframe (tracker units)"""
+    patches: dict
+    """stream position -> (uv (M, 2), depth (M,)) of each keyframe's patches when it was secured"""
     fps: float
 
 
@@ -39,13 +41,13 @@ def track_stream(stream: FrameStream, config: TrackerConfig, run_dir: Path, cons
     """Tracks every frame, writing the trajectory so far every 50 frames and at the end."""
     run_dir.mkdir(parents=True, exist_ok=True)
     tracker = Tracker(config, stream.intrinsics.as_array())
-    depth: dict[int, float] = {}
+    patches: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     start = time.perf_counter()
 
     def take(events) -> None:
         for event in events:
             if isinstance(event, KeyframeEvent):
-                depth[event.frame_index] = float(np.median(event.patch_depth))
+                patches[event.frame_index] = (event.patch_uv, event.patch_depth)
 
     with Progress(console=console, transient=True) as progress:
         task = progress.add_task("tracking", total=len(stream))
@@ -59,10 +61,16 @@ def track_stream(stream: FrameStream, config: TrackerConfig, run_dir: Path, cons
     take(last)
     fps = len(stream) / (time.perf_counter() - start)
     write_tum(run_dir / "trajectory_tracking.txt", trajectory.timestamps, trajectory.world_from_cam, trajectory.lost)
-    keyframes = np.array(sorted(k for k in depth if trajectory.keyframe[k]), np.int64)
-    median_depth = np.array([depth[k] for k in keyframes])
+    keyframes = np.array(sorted(k for k in patches if trajectory.keyframe[k]), np.int64)
+    median_depth = np.array([float(np.median(patches[k][1])) for k in keyframes])
     _write_keyframes(run_dir / "keyframes.txt", keyframes, median_depth)
-    return TrackingResult(trajectory.world_from_cam, keyframes, median_depth, fps)
+    folder = run_dir / "keyframe_patches"
+    folder.mkdir(exist_ok=True)
+    for k in keyframes:
+        uv, d = patches[k]
+        np.savetxt(folder / f"{k:06d}.txt", np.c_[uv, d], fmt="%.6f", header="u v depth")
+    kept = {int(k): patches[k] for k in keyframes}
+    return TrackingResult(trajectory.world_from_cam, keyframes, median_depth, kept, fps)
 
 
 def load_tracking(run_dir: Path, count: int) -> TrackingResult:
@@ -76,4 +84,9 @@ def load_tracking(run_dir: Path, count: int) -> TrackingResult:
     poses[:, :3, :3] = Rotation.from_quat(rows[:, 4:8]).as_matrix()
     poses[:, :3, 3] = rows[:, 1:4]
     kf = np.loadtxt(run_dir / "keyframes.txt", comments="#", ndmin=2)
-    return TrackingResult(poses, kf[:, 0].astype(np.int64), kf[:, 1], float("nan"))
+    keyframes = kf[:, 0].astype(np.int64)
+    patches = {}
+    for k in keyframes:
+        rows = np.loadtxt(run_dir / "keyframe_patches" / f"{k:06d}.txt", ndmin=2)
+        patches[int(k)] = (rows[:, :2], rows[:, 2])
+    return TrackingResult(poses, keyframes, kf[:, 1], patches, float("nan"))

@@ -1,0 +1,92 @@
+"""Plane-sweep multi-view stereo between a keyframe and its neighbouring keyframes, at the tracker's scale.
+
+Fronto-parallel planes uniform in inverse depth over the range of the patch depths; ZNCC over a small window,
+averaged over the views that see the pixel; winner-take-all with parabolic sub-plane refinement; confidence from the
+matching score, cost uniqueness and image texture."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class MVSConfig:
+    planes: int = 48
+    """Depth hypotheses (uniform in inverse depth)."""
+    window: int = 7
+    """ZNCC window side in pixels."""
+    min_zncc: float = 0.4
+    """Pixels whose best matching score is below this are not confident."""
+    uniqueness: float = 0.01
+    """The best cost must beat the best non-adjacent hypothesis by at least this."""
+    min_texture: float = 1.0
+    """Grey-level standard deviation in the window below which a pixel is textureless (not confident)."""
+    range_margin: float = 1.5
+    """The depth range is the trimmed patch depths' [min / margin, max * margin]."""
+
+
+def _box(x: np.ndarray, k: int) -> np.ndarray:
+    return cv2.boxFilter(x, -1, (k, k), normalize=True, borderType=cv2.BORDER_REFLECT)
+
+
+def plane_sweep(reference: np.ndarray, sources: list[np.ndarray], K: np.ndarray, ref_from_src: list[np.ndarray],
+                depth_range: tuple[float, float], config: MVSConfig = MVSConfig()):
+    """reference: (H, W) float32 grey; sources: grey images; K (3, 3); ref_from_src: (4, 4) each.
+
+    Returns depth (H, W) float32 (0 where not confident) and confidence (H, W) bool."""
+    h, w = reference.shape
+    k = config.window
+    mu_r = _box(reference, k)
+    var_r = np.maximum(_box(reference * reference, k) - mu_r * mu_r, 0)
+    std_r = np.sqrt(var_r)
+    K_inv = np.linalg.inv(K)
+    inv_depths = np.linspace(1.0 / depth_range[1], 1.0 / depth_range[0], config.planes)
+    cost = np.full((config.planes, h, w), 2.0, np.float32)
+    for p, inv_d in enumerate(inv_depths):
+        total = np.zeros((h, w), np.float32)
+        count = np.zeros((h, w), np.float32)
+        for src, T in zip(sources, ref_from_src):
+            src_from_ref = np.linalg.inv(T)
+            R, t = src_from_ref[:3, :3], src_from_ref[:3, 3:4]
+            # Points on the plane z = d of the reference camera map into the source by H = K (R + t e3^T / d) K^-1.
+            H = K @ (R + t @ np.array([[0.0, 0.0, inv_d]])) @ K_inv
+            warped = cv2.warpPerspective(src, H, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                         borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0)
+            valid = cv2.warpPerspective(np.ones_like(src), H, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                                        borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+            mu_s = _box(warped, k)
+            var_s = np.maximum(_box(warped * warped, k) - mu_s * mu_s, 0)
+            cov = _box(reference * warped, k) - mu_r * mu_s
+            zncc = cov / np.maximum(std_r * np.sqrt(var_s), 1e-6)
+            inside = _box(valid, k) > 0.999
+            total += np.where(inside, 1.0 - zncc, 0.0)
+            count += inside
+        cost[p] = np.where(count > 0, total / np.maximum(count, 1), 2.0)
+    best = np.argmin(cost, 0)
+    rows, cols = np.mgrid[0:h, 0:w]
+    c0 = cost[best, rows, cols]
+    # Sub-plane refinement: a parabola through the best cost and its neighbours (in inverse depth).
+    lo = np.clip(best - 1, 0, config.planes - 1)
+    hi = np.clip(best + 1, 0, config.planes - 1)
+    cl, ch = cost[lo, rows, cols], cost[hi, rows, cols]
+    denom = cl - 2 * c0 + ch
+    offset = np.where((best > 0) & (best < config.planes - 1) & (denom > 1e-6), 0.5 * (cl - ch) / np.maximum(denom, 1e-6), 0.0)
+    step = inv_depths[1] - inv_depths[0]
+    inv = inv_depths[best] + np.clip(offset, -0.5, 0.5) * step
+    # Uniqueness: the best hypothesis outside the winner's neighbourhood.
+    masked = cost.copy()
+    for d in (-2, -1, 0, 1, 2):
+        idx = np.clip(best + d, 0, config.planes - 1)
+        masked[idx, rows, cols] = 2.0
+    second = masked.min(0)
+    confident = (
+        (1.0 - c0 >= config.min_zncc)
+        & (second - c0 >= config.uniqueness)
+        & (std_r >= config.min_texture)
+        & (best > 0) & (best < config.planes - 1)
+    )
+    depth = np.where(confident, 1.0 / inv, 0.0).astype(np.float32)
+    return depth, confident

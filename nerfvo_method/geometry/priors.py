@@ -1,0 +1,100 @@
+"""The dense geometry stage: one `DensePrior` per keyframe from a chosen backend, aligned to the patch depths."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, Optional
+
+import cv2
+import numpy as np
+
+from nerfvo_method.geometry.alignment import align, trim_outliers
+from nerfvo_method.geometry.mvs import MVSConfig, plane_sweep
+from nerfvo_method.geometry.normals import normals_from_depth
+
+Backend = Literal["mvs", "sparse", "ground-truth", "none"]
+DEFAULT_ALIGNMENT = {"mvs": "none", "sparse": "none", "ground-truth": "least-squares", "none": "none"}
+"""mvs and sparse are at the tracker's scale already; a metric ground truth is scaled to it."""
+
+
+@dataclass(frozen=True)
+class KeyframeView:
+    """What the dense stage sees of one keyframe."""
+
+    image: np.ndarray
+    """(H, W, 3) uint8 RGB"""
+    intrinsics: np.ndarray
+    """(4,) fx fy cx cy"""
+    world_from_cam: np.ndarray
+    """(4, 4) tracker pose, OpenCV axes"""
+    patch_uv: np.ndarray
+    """(M, 2)"""
+    patch_depth: np.ndarray
+    """(M,) tracker units"""
+
+
+@dataclass(frozen=True)
+class DensePrior:
+    depth: np.ndarray
+    """(H, W) float32 z-depth in tracker units; 0 where unknown"""
+    depth_confidence: np.ndarray
+    """(H, W) bool"""
+    normal: np.ndarray
+    """(H, W, 3) float32 unit normals in the camera frame (OpenCV axes)"""
+    normal_confidence: np.ndarray
+    """(H, W) bool"""
+
+
+def _sparse_prior(view: KeyframeView) -> DensePrior:
+    h, w = view.image.shape[:2]
+    depth = np.zeros((h, w), np.float32)
+    u = np.clip(np.round(view.patch_uv[:, 0]).astype(int), 0, w - 1)
+    v = np.clip(np.round(view.patch_uv[:, 1]).astype(int), 0, h - 1)
+    keep = trim_outliers(view.patch_depth)
+    for du in (-1, 0, 1):  # the 3x3 patch shares its depth
+        for dv in (-1, 0, 1):
+            depth[np.clip(v + dv, 0, h - 1)[keep], np.clip(u + du, 0, w - 1)[keep]] = view.patch_depth[keep]
+    return DensePrior(depth, depth > 0, np.zeros((h, w, 3), np.float32), np.zeros((h, w), bool))
+
+
+def _with_normals(depth: np.ndarray, confidence: np.ndarray, intrinsics: np.ndarray) -> DensePrior:
+    smooth = cv2.medianBlur(depth.astype(np.float32), 5)
+    smooth = np.where(confidence, smooth, 0.0).astype(np.float32)
+    normal, valid = normals_from_depth(smooth, intrinsics)
+    return DensePrior(depth.astype(np.float32), confidence, normal, valid & confidence)
+
+
+def dense_prior(backend: Backend, view: KeyframeView, neighbours: list[KeyframeView],
+                gt_depth: Optional[np.ndarray] = None, alignment: Optional[str] = None,
+                mvs: MVSConfig = MVSConfig()) -> DensePrior:
+    """Dense depth, normals and confidence for `view`, aligned to its patch depths."""
+    h, w = view.image.shape[:2]
+    method = alignment or DEFAULT_ALIGNMENT[backend]
+    if backend == "none":
+        empty = np.zeros((h, w), bool)
+        return DensePrior(np.zeros((h, w), np.float32), empty, np.zeros((h, w, 3), np.float32), empty)
+    if backend == "sparse":
+        return _sparse_prior(view)
+    if backend == "ground-truth":
+        if gt_depth is None:
+            raise ValueError("the ground-truth dense prior needs the dataset's depth")
+        depth = align(method, gt_depth.astype(np.float64), view.patch_uv, view.patch_depth)
+        return _with_normals(depth, depth > 0, view.intrinsics)
+    if backend == "mvs":
+        if not neighbours:
+            raise ValueError("multi-view stereo needs at least one neighbouring keyframe")
+        fx, fy, cx, cy = view.intrinsics
+        K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+        grey = lambda im: cv2.cvtColor(im, cv2.COLOR_RGB2GRAY).astype(np.float32)  # noqa: E731
+        keep = trim_outliers(view.patch_depth)
+        d = view.patch_depth[keep]
+        depth_range = (float(d.min()) / mvs.range_margin, float(d.max()) * mvs.range_margin)
+        cam_from_world = np.linalg.inv(view.world_from_cam)
+        depth, confident = plane_sweep(
+            grey(view.image), [grey(n.image) for n in neighbours], K,
+            [cam_from_world @ n.world_from_cam for n in neighbours], depth_range, mvs,
+        )
+        if method != "none":
+            depth = align(method, depth.astype(np.float64), view.patch_uv, view.patch_depth)
+        return _with_normals(depth, confident & (depth > 0), view.intrinsics)
+    raise ValueError(f"unknown dense prior backend {backend!r}")

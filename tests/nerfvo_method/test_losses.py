@@ -1,0 +1,55 @@
+from __future__ import annotations
+
+import torch
+
+from nerfvo_method.losses import depth_kl_loss, normal_consistency_loss
+
+
+def _ray(depths, peak):
+    starts = torch.tensor(depths[:-1]).reshape(1, -1, 1)
+    ends = torch.tensor(depths[1:]).reshape(1, -1, 1)
+    w = torch.full_like(starts, 1e-3)
+    w[0, peak] = 1.0
+    return w, starts, ends
+
+
+def test_depth_loss_is_lowest_when_the_weight_sits_at_the_target():
+    depths = [float(x) for x in torch.linspace(0.5, 2.5, 41)]
+    target = torch.tensor([[1.5]])
+    mask = torch.tensor([[True]])
+    at = depth_kl_loss(*_ray(depths, 20), target, mask, sigma=1e-3)
+    away = depth_kl_loss(*_ray(depths, 5), target, mask, sigma=1e-3)
+    assert at < away
+
+
+def test_depth_loss_averages_over_depth_rays_only():
+    depths = [float(x) for x in torch.linspace(0.5, 2.5, 41)]
+    w, s, e = _ray(depths, 5)
+    W, S, E = w.repeat(4, 1, 1), s.repeat(4, 1, 1), e.repeat(4, 1, 1)
+    target = torch.full((4, 1), 1.5)
+    one = depth_kl_loss(w, s, e, target[:1], torch.tensor([[True]]), 1e-3)
+    # Three of four rays carry no depth: the loss must not shrink by four (nerfstudio's ds_nerf_depth_loss would).
+    mixed = depth_kl_loss(W, S, E, target, torch.tensor([[True], [False], [False], [False]]), 1e-3)
+    assert torch.allclose(one, mixed)
+    assert depth_kl_loss(W, S, E, target, torch.zeros(4, 1, dtype=torch.bool), 1e-3) == 0
+
+
+def test_normal_loss_zero_for_equal_and_maximal_for_opposite():
+    n = torch.nn.functional.normalize(torch.randn(10, 3), dim=-1)
+    mask = torch.ones(10, 1, dtype=torch.bool)
+    assert normal_consistency_loss(n, n, mask) < 1e-6
+    opposite = normal_consistency_loss(n, -n, mask)
+    assert opposite > 2.0  # 1 - cos = 2, plus the L1 distance
+    partial = normal_consistency_loss(n, -n, torch.zeros(10, 1, dtype=torch.bool))
+    assert partial == 0
+
+
+def test_unshade_is_the_exact_inverse_of_nerfstudios_normals_shader():
+    from nerfstudio.model_components.shaders import NormalsShader
+
+    from nerfvo_method.model import unshade_normals
+
+    n = torch.nn.functional.normalize(torch.randn(100, 3), dim=-1)
+    back = unshade_normals(NormalsShader()(n))
+    assert torch.allclose(back, n, atol=1e-6)
+    assert back.min() < 0  # in [-1, 1], not the shaded [0, 1]

@@ -1,0 +1,51 @@
+"""The model's extra losses on a real pipeline built from a tiny sequence."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+
+def _pipeline(data, run_dir, **parser):
+    from nerfvo_method.method import build_method
+    from nerfvo_method.profiles import apply_cpu_profile
+
+    config = build_method().config
+    apply_cpu_profile(config)
+    for key, value in parser.items():
+        setattr(config.pipeline.datamanager.dataparser, key, value)
+    config.pipeline.datamanager.dataparser.data = data
+    config.pipeline.datamanager.dataparser.run_dir = run_dir
+    config.pipeline.datamanager.train_num_rays_per_batch = 256
+    return config.pipeline.setup(device="cpu", test_mode="val")
+
+
+@pytest.mark.parametrize("prior", ["ground-truth", "mvs"])
+def test_depth_and_normal_losses_are_computed_from_the_priors(tiny_sequence, tmp_path, prior):
+    pose_source = "ground-truth" if prior == "ground-truth" else "tracker"
+    pipeline = _pipeline(tiny_sequence, tmp_path, pose_source=pose_source, dense_prior=prior)
+    pipeline.train()
+    ray_bundle, batch = pipeline.datamanager.next_train(0)
+    assert {"prior_depth", "prior_depth_mask", "prior_normal", "prior_normal_mask"} <= set(batch)
+    assert batch["prior_depth_mask"].any()
+    outputs = pipeline.model(ray_bundle)
+    normals = outputs["normals_world"]
+    assert normals.min() < 0 and torch.allclose(normals.norm(dim=-1), torch.ones(len(normals)), atol=1e-3)
+    metrics = pipeline.model.get_metrics_dict(outputs, batch)
+    losses = pipeline.model.get_loss_dict(outputs, batch, metrics)
+    assert torch.isfinite(losses["depth_loss"]) and losses["depth_loss"] > 0
+    if batch["prior_normal_mask"].any():
+        assert torch.isfinite(losses["normal_loss"]) and losses["normal_loss"] > 0
+    sum(losses.values()).backward()
+    if prior == "mvs":
+        assert list((tmp_path / "keyframe_priors").glob("*.npz"))
+
+
+def test_ground_truth_prior_depth_is_the_scaled_dataset_depth(tiny_sequence, tmp_path):
+    pipeline = _pipeline(tiny_sequence, tmp_path, pose_source="ground-truth", dense_prior="ground-truth")
+    outputs = pipeline.datamanager.train_dataparser_outputs
+    prior = outputs.metadata["dense_priors"][3]
+    stream = outputs.metadata["frame_stream"]
+    gt = torch.from_numpy(stream.gt_depth(outputs.metadata["stream_indices"][3]))
+    scale = outputs.dataparser_scale
+    assert torch.allclose(prior.depth[..., 0], gt * scale, atol=1e-5)
