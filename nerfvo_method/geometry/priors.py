@@ -60,7 +60,7 @@ def _sparse_prior(view: KeyframeView) -> DensePrior:
 def _with_normals(depth: np.ndarray, confidence: np.ndarray, intrinsics: np.ndarray) -> DensePrior:
     smooth = cv2.medianBlur(depth.astype(np.float32), 5)
     smooth = np.where(confidence, smooth, 0.0).astype(np.float32)
-    normal, valid = normals_from_depth(smooth, intrinsics)
+    normal, valid = normals_from_depth(smooth, intrinsics, step=3)
     return DensePrior(depth.astype(np.float32), confidence, normal, valid & confidence)
 
 
