@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from typing import Type
 from unittest import mock
 
+import torch
 import torchmetrics.image.lpip
 from nerfstudio.cameras.rays import RayBundle
 from nerfstudio.models import nerfacto
@@ -49,6 +50,8 @@ class NerfVOModel(NerfactoModel):
             torchmetrics.image.lpip, "LearnedPerceptualImagePatchSimilarity", make_lpips
         ):
             super().populate_modules()
+        # Joint pose optimisation: one SE(3) correction per keyframe; the first keyframe is the gauge.
+        self.camera_optimizer.non_trainable_camera_indices = torch.tensor([0], dtype=torch.long)
 
     def get_outputs(self, ray_bundle: RayBundle):
         outputs = super().get_outputs(ray_bundle)

@@ -49,3 +49,13 @@ def test_ground_truth_prior_depth_is_the_scaled_dataset_depth(tiny_sequence, tmp
     gt = torch.from_numpy(stream.gt_depth(outputs.metadata["stream_indices"][3]))
     scale = outputs.dataparser_scale
     assert torch.allclose(prior.depth[..., 0], gt * scale, atol=1e-5)
+
+
+def test_first_keyframe_is_the_gauge_of_the_pose_correction(tiny_sequence, tmp_path):
+    pipeline = _pipeline(tiny_sequence, tmp_path, pose_source="ground-truth", dense_prior="none")
+    optimizer = pipeline.model.camera_optimizer
+    with torch.no_grad():
+        optimizer.pose_adjustment.normal_(0, 0.1)
+    corrections = optimizer(torch.arange(3))
+    assert torch.allclose(corrections[0], torch.eye(4)[:3, :4])
+    assert not torch.allclose(corrections[1], torch.eye(4)[:3, :4])

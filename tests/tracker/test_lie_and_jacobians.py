@@ -5,36 +5,36 @@ import torch
 from tracker.lie import adjoint, inverse, se3_exp, se3_log
 from tracker.projective import transfer, transfer_jacobians
 
-torch.set_default_dtype(torch.float64)
+D = torch.float64
 
 
 def _random_poses(n, scale=0.3, seed=0):
     g = torch.Generator().manual_seed(seed)
-    return se3_exp(torch.randn(n, 6, generator=g) * scale)
+    return se3_exp(torch.randn(n, 6, generator=g, dtype=D) * scale)
 
 
 def test_exp_log_round_trip_and_inverse():
-    xi = torch.randn(50, 6) * 0.8
+    xi = torch.randn(50, 6, dtype=D) * 0.8
     T = se3_exp(xi)
     assert torch.allclose(se3_log(T), xi, atol=1e-9)
-    assert torch.allclose(T @ inverse(T), torch.eye(4).expand(50, 4, 4), atol=1e-12)
+    assert torch.allclose(T @ inverse(T), torch.eye(4, dtype=D).expand(50, 4, 4), atol=1e-12)
     R = T[:, :3, :3]
-    assert torch.allclose(R @ R.transpose(1, 2), torch.eye(3).expand(50, 3, 3), atol=1e-12)
-    assert torch.allclose(se3_log(se3_exp(torch.full((1, 6), 1e-9))), torch.full((1, 6), 1e-9), atol=1e-15)
+    assert torch.allclose(R @ R.transpose(1, 2), torch.eye(3, dtype=D).expand(50, 3, 3), atol=1e-12)
+    assert torch.allclose(se3_log(se3_exp(torch.full((1, 6), 1e-9, dtype=D))), torch.full((1, 6), 1e-9, dtype=D), atol=1e-15)
 
 
 def test_adjoint_property():
     T = _random_poses(5, 0.7)
-    xi = torch.randn(5, 6) * 0.1
+    xi = torch.randn(5, 6, dtype=D) * 0.1
     assert torch.allclose(T @ se3_exp(xi) @ inverse(T), se3_exp((adjoint(T) @ xi[..., None])[..., 0]), atol=1e-10)
 
 
 def test_transfer_jacobians_match_autograd():
     E = 7
     Ti, Tj = _random_poses(E, 0.2, 1), _random_poses(E, 0.2, 2)
-    uv = torch.rand(E, 2) * torch.tensor([320.0, 240.0])
-    d = torch.rand(E) * 0.5 + 0.3
-    K = torch.tensor([250.0, 260.0, 160.0, 120.0])
+    uv = torch.rand(E, 2, dtype=D) * torch.tensor([320.0, 240.0], dtype=D)
+    d = torch.rand(E, dtype=D) * 0.5 + 0.3
+    K = torch.tensor([250.0, 260.0, 160.0, 120.0], dtype=D)
     _, point_j, j_from_i = transfer(Ti, Tj, uv, d, K)
     Ji, Jj, Jd = transfer_jacobians(point_j, j_from_i, K)
 
@@ -42,7 +42,7 @@ def test_transfer_jacobians_match_autograd():
         out, _, _ = transfer(se3_exp(xi_i) @ Ti, se3_exp(xi_j) @ Tj, uv, d + dd, K)
         return out
 
-    zeros6, zeros1 = torch.zeros(E, 6), torch.zeros(E)
+    zeros6, zeros1 = torch.zeros(E, 6, dtype=D), torch.zeros(E, dtype=D)
     for e in range(E):
         jac = torch.autograd.functional.jacobian(lambda a, b, c: f(a, b, c)[e], (zeros6, zeros6, zeros1))
         assert torch.allclose(jac[0][:, e], Ji[e], atol=1e-6, rtol=1e-6)
