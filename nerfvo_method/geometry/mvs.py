@@ -16,13 +16,13 @@ import numpy as np
 class MVSConfig:
     planes: int = 48
     """Depth hypotheses (uniform in inverse depth)."""
-    window: int = 7
+    window: int = 9
     """ZNCC window side in pixels."""
-    min_zncc: float = 0.4
+    min_zncc: float = 0.3
     """Pixels whose best matching score is below this are not confident."""
-    uniqueness: float = 0.01
+    uniqueness: float = 0.005
     """The best cost must beat the best non-adjacent hypothesis by at least this."""
-    min_texture: float = 1.0
+    min_texture: float = 0.5
     """Grey-level standard deviation in the window below which a pixel is textureless (not confident)."""
     range_margin: float = 1.5
     """The depth range is the trimmed patch depths' [min / margin, max * margin]."""
