@@ -3,10 +3,15 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Type
+
+import numpy as np
+import torch
 
 from nerfstudio.pipelines.base_pipeline import VanillaPipeline, VanillaPipelineConfig
 
+from nerfvo_method.conventions import nerfstudio_to_opencv
 from nerfvo_method.datamanager import NerfVODataManagerConfig
 from nerfvo_method.model import NerfVOModelConfig
 from nerfvo_method.offline import allow_nerfstudio_checkpoints
@@ -28,3 +33,27 @@ class NerfVOPipeline(VanillaPipeline):
         # Every path that loads a checkpoint (resume, ns-viewer, ns-export) builds the pipeline first.
         allow_nerfstudio_checkpoints()
         super().__init__(config, *args, **kwargs)
+
+    def refined_world_from_cam(self) -> np.ndarray:
+        """(K, 4, 4) the keyframes' camera-to-world after the joint pose optimisation, in the tracker's world and
+        OpenCV axes (the inverse of the dataparser's conversion)."""
+        outputs = self.datamanager.train_dataparser_outputs
+        cameras = self.datamanager.train_dataset.cameras
+        optimizer = self.model.camera_optimizer
+        poses = []
+        with torch.no_grad():
+            for i in range(len(cameras)):
+                camera = cameras[i : i + 1]
+                camera.metadata = {"cam_idx": i}
+                c2w = optimizer.apply_to_camera(camera).cpu().numpy()[0]
+                poses.append(np.vstack([c2w, [0, 0, 0, 1]]))
+        transform = outputs.metadata["scene_transform"]
+        return transform.poses_from_nerf(nerfstudio_to_opencv(np.stack(poses)))
+
+    def write_refined_trajectory(self, path: Path) -> None:
+        """TUM file of the refined keyframe poses (timestamps as the dataset's)."""
+        from tracker.trajectory_io import write_tum
+
+        metadata = self.datamanager.train_dataparser_outputs.metadata
+        stamps = metadata["frame_stream"].timestamps[metadata["stream_indices"]]
+        write_tum(path, stamps, self.refined_world_from_cam())

@@ -50,6 +50,11 @@ class NerfVOTrainerConfig(TrainerConfig):
 class NerfVOTrainer(Trainer):
     config: NerfVOTrainerConfig
 
+    def save_checkpoint(self, step: int) -> None:
+        super().save_checkpoint(step)
+        # The refined keyframe poses go beside the checkpoint, in the tracker's world.
+        self.pipeline.write_refined_trajectory(self.base_dir / "trajectory_refined.txt")
+
     def setup(self, *args, **kwargs) -> None:
         try:
             super().setup(*args, **kwargs)

@@ -36,6 +36,12 @@ def test_train_tracks_then_writes_a_checkpoint(trained_run, tiny_sequence):
     assert not np.allclose(rows[:, 1:4], gt[:, :3, 3], atol=1e-3)  # the tracker's own world (first camera)
     keyframes = np.loadtxt(run / "keyframes.txt", ndmin=2)
     assert len(keyframes) >= 2
+    # The refined keyframe poses, back in the tracker's world: the gauge keyframe keeps the tracker's pose.
+    refined = np.loadtxt(run / "trajectory_refined.txt", ndmin=2)
+    assert np.allclose(refined[:, 0], keyframes[:, 0])
+    first = int(keyframes[0, 0])
+    assert np.allclose(refined[0, 1:4], rows[first, 1:4], atol=1e-4)
+    assert np.allclose(np.abs(refined[0, 4:] @ rows[first, 4:]), 1.0, atol=1e-5)
     config = yaml.load((run / "config.yml").read_text(), Loader=yaml.Loader)
     # Without a GPU the CPU profile is chosen, and the saved config says so (loading it rebuilds the same model).
     assert config.profile == "cpu"
