@@ -114,8 +114,7 @@ class NerfVODataParser(DataParser):
 
         priors = {}
         start = time.perf_counter()
-        for n, k in enumerate(keyframes):
-            k = int(k)
+        for k in map(int, keyframes):
             cached = folder / f"{k:06d}.npz" if folder is not None else None
             if cached is not None and cached.is_file():
                 data = np.load(cached)
@@ -152,7 +151,7 @@ class NerfVODataParser(DataParser):
         return poses, np.flatnonzero(valid), None
 
     def _tracked(self, stream: FrameStream):
-        from nerfvo_method.tracking_run import load_tracking, track_stream
+        from nerfvo_method.tracking_run import load_tracking, track_for_mapping
 
         if self._tracking is None:
             run_dir = self.config.run_dir
@@ -163,7 +162,7 @@ class NerfVODataParser(DataParser):
                     raise DataError(f"{stream.root}: {len(stream)} frames, fewer than the tracker needs "
                                     f"({self.config.tracker.init_frames})")
                 run_dir = run_dir or Path(".")
-                self._tracking = track_stream(stream, self.config.tracker, run_dir, CONSOLE)
+                self._tracking = track_for_mapping(stream, self.config.tracker, run_dir, CONSOLE)
                 CONSOLE.print(
                     f"nerfvo: tracked {len(stream)} frames at {self._tracking.fps:.1f} fps, "
                     f"{len(self._tracking.keyframes)} keyframes; trajectory in {run_dir / 'trajectory_tracking.txt'}"

@@ -1,22 +1,19 @@
 """Runs the tracker over a frame stream for the mapper and keeps its results in the run directory.
 
 The run directory holds `trajectory_tracking.txt` (TUM, every frame), `keyframes.txt` (stream positions of the
-keyframes, with the median patch depth of each) and `keyframe_patches/NNNNNN.txt` (u v depth of each patch); loading a finished run reads them back instead of tracking again."""
+keyframes, with the median patch depth of each) and `keyframe_patches/NNNNNN.txt` (u v depth of each patch);
+loading a finished run reads them back instead of tracking again."""
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from rich.progress import Progress
-
-from dataparsers.stream import FrameStream
+from dataparsers.stream import DataError, FrameStream
 from tracker.config import TrackerConfig
 from tracker.events import KeyframeEvent
-from tracker.tracker import Tracker
-from tracker.trajectory_io import write_tum
+from tracker.run import track_stream
 
 
 @dataclass(frozen=True)
@@ -37,30 +34,21 @@ def _write_keyframes(path: Path, keyframes: np.ndarray, depth: np.ndarray) -> No
     path.write_text("\n".join(lines) + "\n")
 
 
-def track_stream(stream: FrameStream, config: TrackerConfig, run_dir: Path, console=None) -> TrackingResult:
-    """Tracks every frame, writing the trajectory so far every 50 frames and at the end."""
+def track_for_mapping(stream: FrameStream, config: TrackerConfig, run_dir: Path, console=None) -> TrackingResult:
+    """Tracks every frame (the trajectory so far is rewritten every 50 frames) and keeps the keyframes' patches."""
     run_dir.mkdir(parents=True, exist_ok=True)
-    tracker = Tracker(config, stream.intrinsics.as_array())
     patches: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    start = time.perf_counter()
 
     def take(events) -> None:
         for event in events:
             if isinstance(event, KeyframeEvent):
                 patches[event.frame_index] = (event.patch_uv, event.patch_depth)
 
-    with Progress(console=console, transient=True) as progress:
-        task = progress.add_task("tracking", total=len(stream))
-        for i, record in enumerate(stream.records):
-            take(tracker(record.timestamp, stream.image(i)))
-            progress.update(task, completed=i + 1)
-            if (i + 1) % 50 == 0:
-                partial = tracker.trajectory()
-                write_tum(run_dir / "trajectory_tracking.txt", partial.timestamps, partial.world_from_cam, partial.lost)
-    trajectory, last = tracker.terminate()
-    take(last)
-    fps = len(stream) / (time.perf_counter() - start)
-    write_tum(run_dir / "trajectory_tracking.txt", trajectory.timestamps, trajectory.world_from_cam, trajectory.lost)
+    run = track_stream(stream, config, run_dir / "trajectory_tracking.txt", take, console)
+    if run.failed is not None:
+        raise DataError(f"{run.failed} (the poses before it are in {run_dir / 'trajectory_tracking.txt'})")
+    trajectory = run.trajectory
+    fps = len(stream) / run.seconds
     keyframes = np.array(sorted(k for k in patches if trajectory.keyframe[k]), np.int64)
     median_depth = np.array([float(np.median(patches[k][1])) for k in keyframes])
     _write_keyframes(run_dir / "keyframes.txt", keyframes, median_depth)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import logging
 import sys
-import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Optional, Tuple
@@ -13,15 +12,13 @@ import numpy as np
 import tyro
 from rich.console import Console
 from rich.logging import RichHandler
-from rich.progress import Progress
 
 from tracker.config import TrackerConfig
-from tracker.tracker import Tracker, Trajectory
-from tracker.trajectory_io import ate_rmse, write_tum
+from tracker.run import track_stream
+from tracker.tracker import Trajectory
+from tracker.trajectory_io import ate_rmse
 
 CONSOLE = Console()
-SAVE_EVERY = 50
-"""Frames between writes of the trajectory so far (so that nothing computed is lost)."""
 
 
 @dataclass
@@ -93,25 +90,8 @@ def main(args: TrackArgs) -> int:
             "that initialisation needs", file=sys.stderr,
         )
         return 2
-    tracker = Tracker(args.tracker, stream.intrinsics.as_array())
-    start = time.perf_counter()
-    failed: Optional[str] = None
-    with Progress(console=CONSOLE, transient=True) as progress:
-        task = progress.add_task("tracking", total=len(stream))
-        for i in range(len(stream)):
-            try:
-                image = stream.image(i)
-            except DataError as err:
-                failed = str(err)
-                break
-            tracker(stream.records[i].timestamp, image)
-            progress.update(task, completed=i + 1)
-            if (i + 1) % SAVE_EVERY == 0:
-                trajectory = tracker.trajectory()
-                write_tum(args.out, trajectory.timestamps, trajectory.world_from_cam, trajectory.lost)
-    trajectory, _ = tracker.terminate()
-    elapsed = time.perf_counter() - start
-    write_tum(args.out, trajectory.timestamps, trajectory.world_from_cam, trajectory.lost)
+    run = track_stream(stream, args.tracker, args.out, console=CONSOLE)
+    trajectory, elapsed, failed = run.trajectory, run.seconds, run.failed
     count = len(trajectory.timestamps)
     CONSOLE.print(
         f"tracked {count} frames in {elapsed:.1f} s ({count / max(elapsed, 1e-9):.1f} fps), "

@@ -11,6 +11,7 @@ import numpy as np
 from nerfvo_method.geometry.alignment import align, trim_outliers
 from nerfvo_method.geometry.mvs import MVSConfig, plane_sweep
 from nerfvo_method.geometry.normals import normals_from_depth
+from tracker.patches import patch_pixels
 
 Backend = Literal["mvs", "sparse", "ground-truth", "none"]
 DEFAULT_ALIGNMENT = {"mvs": "none", "sparse": "none", "ground-truth": "least-squares", "none": "none"}
@@ -48,12 +49,11 @@ class DensePrior:
 def _sparse_prior(view: KeyframeView) -> DensePrior:
     h, w = view.image.shape[:2]
     depth = np.zeros((h, w), np.float32)
-    u = np.clip(np.round(view.patch_uv[:, 0]).astype(int), 0, w - 1)
-    v = np.clip(np.round(view.patch_uv[:, 1]).astype(int), 0, h - 1)
     keep = trim_outliers(view.patch_depth)
-    for du in (-1, 0, 1):  # the 3x3 patch shares its depth
-        for dv in (-1, 0, 1):
-            depth[np.clip(v + dv, 0, h - 1)[keep], np.clip(u + du, 0, w - 1)[keep]] = view.patch_depth[keep]
+    pixels = np.round(patch_pixels(view.patch_uv[keep], 3)).astype(int)  # the 3x3 patch shares its depth
+    u = np.clip(pixels[..., 0], 0, w - 1)
+    v = np.clip(pixels[..., 1], 0, h - 1)
+    depth[v, u] = np.repeat(view.patch_depth[keep][:, None], pixels.shape[1], 1)
     return DensePrior(depth, depth > 0, np.zeros((h, w, 3), np.float32), np.zeros((h, w), bool))
 
 

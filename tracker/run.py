@@ -1,0 +1,57 @@
+"""Tracking a whole frame stream, with the trajectory so far kept on disk (shared by `nerfvo-track` and the mapper)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Optional
+
+from rich.progress import Progress
+
+from tracker.config import TrackerConfig
+from tracker.tracker import Event, Tracker, Trajectory
+from tracker.trajectory_io import write_tum
+
+SAVE_EVERY = 50
+"""Frames between rewrites of the trajectory so far (so that nothing computed is lost)."""
+
+
+@dataclass(frozen=True)
+class TrackingRun:
+    trajectory: Trajectory
+    seconds: float
+    """Wall time of tracking, frame decoding included."""
+    failed: Optional[str]
+    """Why tracking stopped before the end (a frame that could not be read), or None."""
+
+
+def track_stream(stream, config: TrackerConfig, out: Path, on_events: Optional[Callable[[list[Event]], None]] = None,
+                 console=None) -> TrackingRun:
+    """Tracks `stream` (a `dataparsers.stream.FrameStream`) in order, rewriting `out` (TUM) every SAVE_EVERY frames
+    and at the end. A frame that cannot be read stops tracking there: what was tracked is written and the error is
+    returned in `failed`."""
+    from dataparsers.stream import DataError
+
+    tracker = Tracker(config, stream.intrinsics.as_array())
+    emit = on_events or (lambda events: None)
+    start = time.perf_counter()
+    failed: Optional[str] = None
+    with Progress(console=console, transient=True) as progress:
+        task = progress.add_task("tracking", total=len(stream))
+        for i, record in enumerate(stream.records):
+            try:
+                image = stream.image(i)
+            except DataError as err:
+                failed = str(err)
+                break
+            emit(tracker(record.timestamp, image))
+            progress.update(task, completed=i + 1)
+            if (i + 1) % SAVE_EVERY == 0:
+                partial = tracker.trajectory()
+                write_tum(out, partial.timestamps, partial.world_from_cam, partial.lost)
+    trajectory, last = tracker.terminate()
+    emit(last)
+    seconds = time.perf_counter() - start
+    write_tum(out, trajectory.timestamps, trajectory.world_from_cam, trajectory.lost)
+    return TrackingRun(trajectory, seconds, failed)
