@@ -26,10 +26,8 @@ class NerfVOTrainerConfig(TrainerConfig):
         if self.profile == "auto":
             self.profile = resolve_profile(self, "auto")
             CONSOLE.print(f"nerfvo: using the '{self.profile}' profile on {self.machine.device_type}")
-        elif self.profile == "cpu":
-            resolve_profile(self, "cpu")
         else:
-            resolve_profile(self, "paper")
+            resolve_profile(self, self.profile)
         datamanager = self.pipeline.datamanager
         if datamanager.data is not None:  # the --data alias
             datamanager.dataparser.data = datamanager.data
