@@ -9,10 +9,14 @@ from unittest import mock
 import torch
 import torchmetrics.image.lpip
 from nerfstudio.cameras.rays import RayBundle
+from nerfstudio.field_components import mlp as nerfstudio_mlp
+from nerfstudio.fields import density_fields
 from nerfstudio.models import nerfacto
 from nerfstudio.models.nerfacto import NerfactoModel, NerfactoModelConfig
 
+from nerfvo_method.contraction import FastSceneContraction
 from nerfvo_method.field import NerfVOField
+from nerfvo_method.hashgrid.encoding import CPUHashEncoding
 from nerfvo_method.losses import depth_kl_loss, normal_consistency_loss
 from nerfvo_method.offline import make_lpips
 
@@ -31,6 +35,10 @@ class NerfVOModelConfig(NerfactoModelConfig):
     """Weight of the normal-consistency (MonoSDF) loss against the prior normals."""
     predict_normals: bool = True
     """Render normals from the density gradient (needed by the normal loss)."""
+    cpu_hash_encoding: bool = True
+    """On the CPU, run the hash grids (field and proposal networks) with the C++ kernels of `nerfvo_method/hashgrid`
+    and the scene contraction's L-inf norm as abs().amax(), instead of nerfstudio's torch code (same parameters,
+    outputs and gradients; the hash grids fall back to nerfstudio's code when the extension cannot build)."""
 
 
 def unshade_normals(shaded):
@@ -44,11 +52,16 @@ class NerfVOModel(NerfactoModel):
     config: NerfVOModelConfig
 
     def populate_modules(self):
-        # nerfacto builds its field and LPIPS by name inside populate_modules; swap in ours for that call only,
-        # rather than copying the method.
+        # nerfacto builds its field, hash grids and LPIPS by name inside populate_modules; swap in ours for that call
+        # only, rather than copying the method.
+        fast = self.config.cpu_hash_encoding
+        encoding = CPUHashEncoding if fast else nerfstudio_mlp.HashEncoding
+        contraction = FastSceneContraction if fast else nerfacto.SceneContraction
         with mock.patch.object(nerfacto, "NerfactoField", NerfVOField), mock.patch.object(
             torchmetrics.image.lpip, "LearnedPerceptualImagePatchSimilarity", make_lpips
-        ):
+        ), mock.patch.object(nerfstudio_mlp, "HashEncoding", encoding), mock.patch.object(
+            density_fields, "HashEncoding", encoding
+        ), mock.patch.object(nerfacto, "SceneContraction", contraction):
             super().populate_modules()
         # Joint pose optimisation: one SE(3) correction per keyframe; the first keyframe is the gauge.
         self.camera_optimizer.non_trainable_camera_indices = torch.tensor([0], dtype=torch.long)
