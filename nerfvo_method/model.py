@@ -63,6 +63,8 @@ class NerfVOModel(NerfactoModel):
             density_fields, "HashEncoding", encoding
         ), mock.patch.object(nerfacto, "SceneContraction", contraction):
             super().populate_modules()
+        # The normal loss trains the density through its gradient (second order), not only through the weights.
+        self.field.differentiable_normals = self.config.normal_loss_mult > 0 and self.config.predict_normals
         # Joint pose optimisation: one SE(3) correction per keyframe; the first keyframe is the gauge.
         self.camera_optimizer.non_trainable_camera_indices = torch.tensor([0], dtype=torch.long)
 

@@ -59,3 +59,25 @@ def test_first_keyframe_is_the_gauge_of_the_pose_correction(tiny_sequence, tmp_p
     corrections = optimizer(torch.arange(3))
     assert torch.allclose(corrections[0], torch.eye(4)[:3, :4])
     assert not torch.allclose(corrections[1], torch.eye(4)[:3, :4])
+
+
+def test_normal_loss_trains_the_density_through_its_gradient(tiny_sequence, tmp_path):
+    """nerfstudio's normals carry no graph; ours do in training, so the normal loss reaches the hash grid and the
+    density MLP through the density gradient, not only through the rendering weights."""
+    pipeline = _pipeline(tiny_sequence, tmp_path, pose_source="ground-truth", dense_prior="ground-truth")
+    pipeline.train()
+    model = pipeline.model
+    assert model.field.differentiable_normals
+    ray_bundle, batch = pipeline.datamanager.next_train(0)
+    grads = {}
+    for differentiable in (True, False):
+        model.field.differentiable_normals = differentiable
+        model.zero_grad()
+        torch.manual_seed(0)
+        outputs = model(ray_bundle)
+        losses = model.get_loss_dict(outputs, batch, model.get_metrics_dict(outputs, batch))
+        losses["normal_loss"].backward(retain_graph=True)  # the ray bundle (camera optimizer) is shared
+        table = model.field.mlp_base.model[0].hash_table  # MLPWithHashEncoding's torch path: (encoding, mlp)
+        grads[differentiable] = table.grad.clone()
+    assert torch.isfinite(grads[True]).all() and grads[True].abs().sum() > 0
+    assert (grads[True] - grads[False]).abs().sum() > 0.1 * grads[True].abs().sum()
