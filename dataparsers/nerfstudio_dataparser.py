@@ -15,7 +15,7 @@ from nerfstudio.data.scene_box import SceneBox
 from nerfstudio.utils.rich_utils import CONSOLE
 
 from dataparsers.detect import open_stream
-from dataparsers.stream import DataError, FrameStream
+from dataparsers.stream import DataError, FrameStream, Intrinsics
 from tracker.config import TrackerConfig
 from nerfvo_method.conventions import opencv_to_nerfstudio
 from nerfvo_method.scene_transform import SceneTransform
@@ -198,19 +198,7 @@ class NerfVODataParser(DataParser):
         else:
             indices = indices[:: self.config.eval_every]
         nerf_from_cam = opencv_to_nerfstudio(transform.poses_to_nerf(poses[indices]))
-        intr = stream.intrinsics
-        n = len(indices)
-        cameras = Cameras(
-            camera_to_worlds=torch.from_numpy(nerf_from_cam[:, :3, :4]).float(),
-            fx=torch.full((n, 1), intr.fx),
-            fy=torch.full((n, 1), intr.fy),
-            # nerfstudio's pixel centres are at half-integers, OpenCV's at integers.
-            cx=torch.full((n, 1), intr.cx + 0.5),
-            cy=torch.full((n, 1), intr.cy + 0.5),
-            width=torch.full((n, 1), intr.width, dtype=torch.int64),
-            height=torch.full((n, 1), intr.height, dtype=torch.int64),
-            camera_type=CameraType.PERSPECTIVE,
-        )
+        cameras = make_cameras(nerf_from_cam, stream.intrinsics)
         transform_3x4 = torch.from_numpy(np.concatenate([transform.rotation, transform.translation[:, None]], 1))
         return DataparserOutputs(
             image_filenames=[stream.records[i].image_path for i in indices],
@@ -222,7 +210,24 @@ class NerfVODataParser(DataParser):
                 "frame_stream": stream,
                 "stream_indices": indices.tolist(),
                 "scene_transform": transform,
+                "world_from_cam": poses,  # every frame's pose in the source world (OpenCV axes)
                 "dense_priors": [self._prior_in_nerf(priors[int(i)], poses[int(i)], transform) for i in indices]
                 if priors else None,
             },
         )
+
+
+def make_cameras(nerf_from_cam: np.ndarray, intr: Intrinsics) -> Cameras:
+    """nerfstudio cameras at (N, 4, 4) camera-to-world poses already in the NeRF's world and axes."""
+    n = len(nerf_from_cam)
+    return Cameras(
+        camera_to_worlds=torch.from_numpy(np.asarray(nerf_from_cam)[:, :3, :4]).float(),
+        fx=torch.full((n, 1), intr.fx),
+        fy=torch.full((n, 1), intr.fy),
+        # nerfstudio's pixel centres are at half-integers, OpenCV's at integers.
+        cx=torch.full((n, 1), intr.cx + 0.5),
+        cy=torch.full((n, 1), intr.cy + 0.5),
+        width=torch.full((n, 1), intr.width, dtype=torch.int64),
+        height=torch.full((n, 1), intr.height, dtype=torch.int64),
+        camera_type=CameraType.PERSPECTIVE,
+    )

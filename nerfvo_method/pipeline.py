@@ -51,9 +51,18 @@ class NerfVOPipeline(VanillaPipeline):
         return transform.poses_from_nerf(nerfstudio_to_opencv(np.stack(poses)))
 
     def write_refined_trajectory(self, path: Path) -> None:
-        """TUM file of the refined keyframe poses (timestamps as the dataset's)."""
+        """TUM file of every frame (timestamps as the dataset's): the refined keyframe poses, and each other frame
+        placed on its nearest keyframe by its tracked relative pose."""
+        from nerfvo_method.trajectory import place_frames
         from tracker.trajectory_io import write_tum
 
         metadata = self.datamanager.train_dataparser_outputs.metadata
-        stamps = metadata["frame_stream"].timestamps[metadata["stream_indices"]]
-        write_tum(path, stamps, self.refined_world_from_cam())
+        stream = metadata["frame_stream"]
+        keyframes = np.asarray(metadata["stream_indices"], np.int64)
+        refined = self.refined_world_from_cam()
+        if "world_from_cam" in metadata:
+            placed = place_frames(np.asarray(metadata["world_from_cam"]), keyframes, refined)
+            valid = np.all(np.isfinite(placed.reshape(len(placed), -1)), axis=1)  # ground truth may have gaps
+            write_tum(path, stream.timestamps[valid], placed[valid])
+        else:
+            write_tum(path, stream.timestamps[keyframes], refined)

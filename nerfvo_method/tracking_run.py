@@ -6,6 +6,7 @@ loading a finished run reads them back instead of tracking again."""
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -52,6 +53,9 @@ def track_for_mapping(stream: FrameStream, config: TrackerConfig, run_dir: Path,
     keyframes = np.array(sorted(k for k in patches if trajectory.keyframe[k]), np.int64)
     median_depth = np.array([float(np.median(patches[k][1])) for k in keyframes])
     _write_keyframes(run_dir / "keyframes.txt", keyframes, median_depth)
+    summary = {"tracking_frames": len(stream), "tracking_seconds": run.seconds, "tracking_fps": fps,
+               "keyframes": len(keyframes)}
+    (run_dir / "runtime_tracking.json").write_text(json.dumps(summary, indent=2) + "\n")
     folder = run_dir / "keyframe_patches"
     folder.mkdir(exist_ok=True)
     for k in keyframes:

@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import json
+import resource
+import time
 from dataclasses import dataclass, field
-from typing import Type
+from typing import Optional, Type
+
+import torch
 
 from nerfstudio.engine.trainer import Trainer, TrainerConfig
 from nerfstudio.utils.rich_utils import CONSOLE
@@ -47,11 +52,31 @@ class NerfVOTrainerConfig(TrainerConfig):
 
 class NerfVOTrainer(Trainer):
     config: NerfVOTrainerConfig
+    _mapping_start: Optional[float] = None
+
+    def train(self) -> None:
+        self._mapping_start = time.perf_counter()
+        super().train()
 
     def save_checkpoint(self, step: int) -> None:
         super().save_checkpoint(step)
-        # The refined keyframe poses go beside the checkpoint, in the tracker's world.
+        # The refined poses go beside the checkpoint, in the tracker's world, with the mapping's running figures.
         self.pipeline.write_refined_trajectory(self.base_dir / "trajectory_refined.txt")
+        self._write_runtime(step)
+
+    def _write_runtime(self, step: int) -> None:
+        seconds = time.perf_counter() - self._mapping_start if self._mapping_start is not None else float("nan")
+        iterations = step + 1 - self._start_step
+        runtime = {
+            "mapping_iterations": step + 1,
+            "mapping_seconds": seconds,
+            "mapping_iterations_per_second": iterations / seconds if seconds > 0 else float("nan"),
+            "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+            "device": str(self.device),
+        }
+        if torch.cuda.is_available() and str(self.device).startswith("cuda"):
+            runtime["peak_gpu_memory_mib"] = torch.cuda.max_memory_allocated() / 2**20
+        (self.base_dir / "runtime_mapping.json").write_text(json.dumps(runtime, indent=2) + "\n")
 
     def setup(self, *args, **kwargs) -> None:
         try:

@@ -36,3 +36,21 @@ def test_scene_transform_round_trip_and_fits_the_cameras_in_the_unit_box():
     centres = nerf[:, :3, 3]
     assert np.allclose(t.points_from_nerf(centres), poses[:, :3, 3])
     assert np.allclose((t.matrix() @ np.c_[poses[:, :3, 3], np.ones(20)].T).T[:, :3], centres)
+
+
+def test_frames_ride_on_their_nearest_refined_keyframe():
+    from scipy.spatial.transform import Rotation
+
+    from nerfvo_method.trajectory import place_frames
+
+    rng = np.random.default_rng(0)
+    tracked = np.tile(np.eye(4), (10, 1, 1))
+    tracked[:, :3, :3] = Rotation.from_rotvec(rng.normal(0, 0.2, (10, 3))).as_matrix()
+    tracked[:, :3, 3] = rng.normal(0, 1, (10, 3))
+    keyframes = np.array([1, 6])
+    shift = np.eye(4)
+    shift[:3, 3] = [0.5, 0, 0]
+    refined = np.stack([tracked[1], shift @ tracked[6]])  # keyframe 6 moved by the joint optimisation
+    placed = place_frames(tracked, keyframes, refined)
+    np.testing.assert_allclose(placed[[0, 1, 2, 3]], tracked[[0, 1, 2, 3]], atol=1e-12)  # nearest keyframe 1
+    np.testing.assert_allclose(placed[[4, 5, 6, 9]], (shift @ tracked)[[4, 5, 6, 9]], atol=1e-12)  # nearest 6

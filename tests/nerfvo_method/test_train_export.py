@@ -36,12 +36,12 @@ def test_train_tracks_then_writes_a_checkpoint(trained_run, tiny_sequence):
     assert not np.allclose(rows[:, 1:4], gt[:, :3, 3], atol=1e-3)  # the tracker's own world (first camera)
     keyframes = np.loadtxt(run / "keyframes.txt", ndmin=2)
     assert len(keyframes) >= 2
-    # The refined keyframe poses, back in the tracker's world: the gauge keyframe keeps the tracker's pose.
+    # Every frame's refined pose, back in the tracker's world: the gauge keyframe keeps the tracker's pose.
     refined = np.loadtxt(run / "trajectory_refined.txt", ndmin=2)
-    assert np.allclose(refined[:, 0], keyframes[:, 0])
+    assert np.allclose(refined[:, 0], rows[:, 0])
     first = int(keyframes[0, 0])
-    assert np.allclose(refined[0, 1:4], rows[first, 1:4], atol=1e-4)
-    assert np.allclose(np.abs(refined[0, 4:] @ rows[first, 4:]), 1.0, atol=1e-5)
+    assert np.allclose(refined[first, 1:4], rows[first, 1:4], atol=1e-4)
+    assert np.allclose(np.abs(refined[first, 4:] @ rows[first, 4:]), 1.0, atol=1e-5)
     config = yaml.load((run / "config.yml").read_text(), Loader=yaml.Loader)
     # Without a GPU the CPU profile is chosen, and the saved config says so (loading it rebuilds the same model).
     assert config.profile == "cpu"
@@ -99,3 +99,30 @@ def test_unreadable_frame_is_one_clear_line(tiny_sequence, tmp_path):
     (seq / "results" / "frame000004.jpg").write_bytes(b"not a jpeg at all")
     line = _train_expect_error(seq, tmp_path)
     assert "frame000004.jpg" in line and "corrupt" in line
+
+
+def test_eval_writes_metrics_tables_and_pictures(trained_run, tmp_path):
+    import json
+
+    run, _ = trained_run
+    out = tmp_path / "eval"
+    result = run_command(["nerfvo-eval", "--load-config", str(run / "config.yml"), "--output-dir", str(out),
+                          "--options.num-frames", "6", "--options.picture-frames", "2"], cwd=tmp_path)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    metrics = json.loads((out / "metrics.json").read_text())
+    for key in ("tracking_all", "tracking_keyframes", "refined_all", "refined_keyframes"):
+        assert metrics["ate"][key]["rmse"] >= 0
+    assert metrics["ate"]["tracking_all"]["frames"] == 12
+    assert metrics["novel_views"]["frames"] == 6 and 0 < metrics["novel_views"]["psnr"] < 100
+    assert metrics["novel_views"]["lpips_available"] in (True, False)
+    assert metrics["geometry"]["reference"].endswith("mesh.ply")  # the generated room's own mesh
+    assert metrics["runtime"]["tracking_fps"] > 0 and metrics["runtime"]["mapping_iterations"] == 2
+    for name in ("metrics.md", "trajectory.png", "views.png"):
+        assert (out / name).stat().st_size > 0
+    assert "| all frames |" in (out / "metrics.md").read_text()
+
+
+def test_eval_of_a_missing_config_is_one_clear_line(tmp_path):
+    result = run_command(["nerfvo-eval", "--load-config", str(tmp_path / "nope.yml")], cwd=tmp_path)
+    assert result.returncode != 0 and "Traceback" not in result.stderr
+    assert "nope.yml: no such file" in result.stderr.strip().splitlines()[-1]

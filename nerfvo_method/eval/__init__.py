@@ -1,0 +1,1 @@
+"""`nerfvo-eval`: the paper's evaluation protocol (section V-C) on a finished run."""
