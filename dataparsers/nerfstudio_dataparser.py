@@ -148,7 +148,12 @@ class NerfVODataParser(DataParser):
         CONSOLE.print(f"[bold yellow]nerfvo: training on the ground-truth poses of {stream.root} (oracle mode)")
         poses = stream.gt_poses()
         valid = np.all(np.isfinite(poses.reshape(len(poses), -1)), axis=1)
-        return poses, np.flatnonzero(valid), None
+        # The scene's extent (so that the surfaces, not only the cameras, sit in the unit box): the median
+        # ground-truth depth of a few frames, where the dataset has depth.
+        depths = [stream.gt_depth(int(i)) for i in np.flatnonzero(valid)[:: max(1, valid.sum() // 8)][:8]]
+        depths = [d[d > 0] for d in depths if d is not None and (d > 0).any()]
+        extent = float(np.median(np.concatenate(depths))) if depths else None
+        return poses, np.flatnonzero(valid), extent
 
     def _tracked(self, stream: FrameStream):
         from nerfvo_method.tracking_run import load_tracking, track_for_mapping

@@ -18,7 +18,12 @@ def cuda_available() -> bool:
 
 def apply_cpu_profile(config: "TrainerConfig") -> None:
     """Shrinks nerfacto for a CPU: 8 levels, 2^15 table, 16 samples, (32, 16) proposal samples, hidden width 32,
-    1024 rays per batch, full precision."""
+    1024 rays per batch, full precision. With so few samples along a ray, the paper's depth-loss variance (1e-3, a
+    standard deviation of 3 % of the scene) is finer than the samples' spacing and the loss never reaches the
+    surface: the depth variance is 1e-2 and its weight 1e-2, and rays end at 4 scene radii (the scene is scaled into
+    the unit box) rather than 1000. Measured on the demo room after 1000 iterations: the rendered depth's median
+    2.47 m against 2.38 m ground truth, 41 % of pixels off by more than 10 cm, against 5.2 m and 87 % with the
+    paper's values and far plane 4, and 131 m with far plane 1000."""
     model = config.pipeline.model
     model.num_levels = 8
     model.log2_hashmap_size = 15
@@ -27,6 +32,9 @@ def apply_cpu_profile(config: "TrainerConfig") -> None:
     model.hidden_dim_color = 32
     model.num_nerf_samples_per_ray = 16
     model.num_proposal_samples_per_ray = (32, 16)
+    model.far_plane = 4.0
+    model.depth_sigma = 1e-2
+    model.depth_loss_mult = 1e-2
     model.eval_num_rays_per_chunk = 4096
     for args in model.proposal_net_args_list:
         args["log2_hashmap_size"] = min(args.get("log2_hashmap_size", 17), 15)

@@ -45,10 +45,15 @@ def seen_by(points: Float[np.ndarray, "P 3"], views: Sequence[View], depth_margi
     return seen
 
 
-def cull(mesh: trimesh.Trimesh, views: Sequence[View], depth_margin: float = 0.05) -> trimesh.Trimesh:
-    """The faces whose centre some view saw (frustum and depth test)."""
+def cull(mesh: trimesh.Trimesh, views: Sequence[View], depth_margin: float = 0.05,
+         max_edge: Optional[float] = None) -> trimesh.Trimesh:
+    """The faces whose centre some view saw (frustum and depth test); with `max_edge`, faces are first split until no
+    edge is longer (a room modelled with a few large triangles would otherwise be kept or dropped whole)."""
     if len(mesh.faces) == 0:
         return mesh.copy()
+    if max_edge is not None:
+        vertices, faces = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge, max_iter=16)
+        mesh = trimesh.Trimesh(vertices, faces, process=False)
     keep = seen_by(mesh.triangles_center, views, depth_margin)
     culled = mesh.copy()
     culled.update_faces(keep)

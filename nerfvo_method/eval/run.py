@@ -92,7 +92,6 @@ def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None
     render_start = time.perf_counter()
     model_config = pipeline.model.config
     predict_normals = model_config.predict_normals
-    model_config.eval_num_rays_per_chunk = max(model_config.eval_num_rays_per_chunk, 16384)
     for j, i in enumerate(frames):
         # Normals (a gradient per sample) only for the pictures: they cost as much as the rest of a render.
         model_config.predict_normals = predict_normals and int(i) in show
@@ -132,8 +131,8 @@ def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None
         voxel = options.voxel_size or max(extent / 200.0, 0.01)
         max_depth = float(max(np.percentile(np.concatenate([d[d > 0] for d in depths] or [np.ones(1)]), 99), 0.1))
         estimate = mesh_metrics.tsdf_fusion(colors, depths, views, voxel, max_depth * 1.05)
-        estimate = mesh_metrics.cull(estimate, views)
-        reference = mesh_metrics.cull(reference, views)
+        estimate = mesh_metrics.cull(estimate, views, max_edge=options.threshold)
+        reference = mesh_metrics.cull(reference, views, max_edge=options.threshold)
         before_icp = mesh_metrics.score(estimate, reference, options.threshold)
         refine = mesh_metrics.icp(estimate, reference, threshold=2 * options.threshold)
         estimate.apply_transform(refine)

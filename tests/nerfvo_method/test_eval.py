@@ -102,3 +102,13 @@ def test_psnr_of_an_image_against_itself_is_the_documented_cap():
     assert 10 < noisy["psnr"] < 30
     if not metrics.lpips_available:
         assert np.isnan(same["lpips"])
+
+
+def test_culling_splits_large_faces_before_testing_them():
+    K, cam_from_world = _camera_looking_down_z()
+    # one big triangle whose centre is outside the view but whose corner the camera sees
+    big = trimesh.Trimesh([[-0.2, -0.2, 0], [20, -0.2, 0], [-0.2, 20, 0]], [[0, 1, 2]])
+    view = mesh_metrics.View(K, cam_from_world, 64, 48)
+    assert len(mesh_metrics.cull(big, [view]).faces) == 0
+    culled = mesh_metrics.cull(big, [view], max_edge=0.1)
+    assert len(culled.faces) > 0 and culled.vertices[:, :2].max() < 2.0

@@ -147,7 +147,13 @@ def test_short_training_reaches_the_same_loss_with_either_path(tiny_sequence, tm
             loss.backward()
             optimizers.optimizer_step_all()
             history.append(float(loss_dict["rgb_loss"]))
-        losses[fast] = history
-    assert losses[True][-1] < 0.8 * losses[True][0]  # it trains
-    first, last = sum(losses[False][-5:]) / 5, sum(losses[True][-5:]) / 5
-    assert abs(first - last) < 0.1 * first, (losses[False][-5:], losses[True][-5:])
+        assert history[-1] < 0.8 * history[0]  # it trains
+        # the trained fields on the same held-out rays (a single batch's loss is too noisy to compare)
+        held_out = []
+        for k in range(6):
+            torch.manual_seed(10_000 + k)
+            with torch.no_grad():
+                _, loss_dict, _ = pipeline.get_train_loss_dict(30 + k)
+            held_out.append(float(loss_dict["rgb_loss"]))
+        losses[fast] = sum(held_out) / len(held_out)
+    assert abs(losses[True] - losses[False]) < 0.1 * losses[False], losses

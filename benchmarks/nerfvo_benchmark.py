@@ -1,0 +1,132 @@
+"""The paper-style table: nerfvo, its ablations and a nerfacto upper bound on the same frames, each trained with
+`ns-train nerfvo` and scored with `nerfvo-eval`; the mean of N runs (training seeds) with their spread.
+
+    .venv/bin/python benchmarks/nerfvo_benchmark.py [--sequences synthetic-seed0 ...] [--variants nerfvo sparse ...]
+        [--runs 1] [--iterations 1000] [--eval-frames 125] [--out outputs/benchmark]
+
+Sequences: `synthetic-seedN` (generated 300-frame rooms, cached in data/bench) and `7scenes` (the frames in
+../shared/data, 320x240), or a path. Variants (see VARIANTS): the defaults, no dense depth (patch depths only), no
+normal loss, each depth alignment, ground-truth depth priors instead of stereo, and nerfacto on ground-truth poses
+without NeRF-VO's losses. COLMAP + nerfacto is not wired in yet (`benchmarks/track_benchmark.py --colmap` has COLMAP's
+trajectories).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+PARSER = "--pipeline.datamanager.dataparser."
+
+VARIANTS = {
+    "nerfvo": [],
+    "no-dense-depth": [PARSER + "dense-prior", "sparse"],
+    "no-normals": ["--pipeline.model.normal-loss-mult", "0"],
+    "align-none": [PARSER + "alignment", "none"],
+    "align-min-max": [PARSER + "alignment", "min-max"],
+    "align-least-squares": [PARSER + "alignment", "least-squares"],
+    "align-gaussian": [PARSER + "alignment", "gaussian"],
+    "align-gaussian-relaxed": [PARSER + "alignment", "gaussian-relaxed"],
+    "gt-depth-prior": [PARSER + "dense-prior", "ground-truth"],
+    "nerfacto-gt-poses": [PARSER + "pose-source", "ground-truth", PARSER + "dense-prior", "none",
+                          "--pipeline.model.depth-loss-mult", "0", "--pipeline.model.normal-loss-mult", "0"],
+}
+
+COLUMNS = [  # (header, path into metrics.json, scale, format)
+    ("ATE track (cm)", ("ate", "tracking_all", "rmse"), 100, ".2f"),
+    ("ATE refined (cm)", ("ate", "refined_all", "rmse"), 100, ".2f"),
+    ("PSNR", ("novel_views", "psnr"), 1, ".2f"),
+    ("SSIM", ("novel_views", "ssim"), 1, ".3f"),
+    ("Acc. (cm)", ("geometry", "accuracy_cm"), 1, ".2f"),
+    ("Comp. (cm)", ("geometry", "completion_cm"), 1, ".2f"),
+    ("F1", ("geometry", "f1"), 1, ".3f"),
+    ("it/s", ("runtime", "mapping_iterations_per_second"), 1, ".2f"),
+]
+
+
+def resolve_sequence(name: str, cache: Path) -> Path:
+    if name.startswith("synthetic-seed"):
+        from dataparsers.synthetic.writer import generate_sequence
+
+        seed = int(name.removeprefix("synthetic-seed"))
+        root = cache / f"{name}-300"
+        if not (root / "traj.txt").is_file():
+            generate_sequence(root, 300, 320, 240, seed)
+        return root
+    if name == "7scenes":
+        return REPO.parent / "shared" / "data" / "7scenes-redkitchen-0000-0399"
+    return Path(name)
+
+
+def run_one(data: Path, variant: str, seed: int, args, out: Path) -> dict:
+    run_root = out / "runs"
+    name = f"{data.name}-{variant}-s{seed}"
+    extra = list(VARIANTS[variant])
+    if data.name.startswith("7scenes"):
+        extra += [PARSER + "resize", "320", "240"]
+    train = [str(BIN / "ns-train"), "nerfvo", "--data", str(data), "--output-dir", str(run_root),
+             "--experiment-name", name, "--timestamp", "run", "--max-num-iterations", str(args.iterations),
+             "--vis", "tensorboard", "--machine.seed", str(seed), "--steps-per-eval-image", "1000000",
+             "--steps-per-eval-batch", "1000000", "--steps-per-eval-all-images", "1000000",
+             "--logging.local-writer.max-log-size", "0", *extra]
+    run_dir = run_root / name / "nerfvo" / "run"
+    if not (run_dir / "metrics" / "metrics.json").is_file():
+        result = subprocess.run(train, capture_output=True, text=True)
+        if result.returncode != 0:
+            raise SystemExit(f"{name}: ns-train failed:\n{result.stderr[-2000:]}")
+        evaluate = [str(BIN / "nerfvo-eval"), "--load-config", str(run_dir / "config.yml"), "--output-dir",
+                    str(run_dir / "metrics"), "--options.num-frames", str(args.eval_frames)]
+        result = subprocess.run(evaluate, capture_output=True, text=True)
+        if result.returncode != 0:
+            raise SystemExit(f"{name}: nerfvo-eval failed:\n{result.stderr[-2000:]}")
+    return json.loads((run_dir / "metrics" / "metrics.json").read_text())
+
+
+def value(metrics: dict, path) -> float:
+    for key in path:
+        if not isinstance(metrics, dict) or metrics.get(key) is None:
+            return float("nan")
+        metrics = metrics[key]
+    return float(metrics)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sequences", nargs="+", default=["synthetic-seed0", "synthetic-seed1", "synthetic-seed2"])
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument("--runs", type=int, default=1)
+    parser.add_argument("--iterations", type=int, default=1000)
+    parser.add_argument("--eval-frames", type=int, default=125)
+    parser.add_argument("--cache", type=Path, default=REPO / "data" / "bench")
+    parser.add_argument("--out", type=Path, default=REPO / "outputs" / "benchmark")
+    args = parser.parse_args()
+    header = "| sequence | variant | runs | " + " | ".join(c[0] for c in COLUMNS) + " |"
+    rows = [header, "| " + " | ".join(["---"] * (3 + len(COLUMNS))) + " |"]
+    for sequence in args.sequences:
+        data = resolve_sequence(sequence, args.cache)
+        for variant in args.variants:
+            runs = [run_one(data, variant, 42 + k, args, args.out) for k in range(args.runs)]
+            cells = []
+            for _, path, scale, fmt in COLUMNS:
+                v = np.array([value(m, path) * scale for m in runs])
+                if np.isnan(v).all():
+                    cells.append("n/a")
+                elif len(v) > 1:
+                    cells.append(f"{np.nanmean(v):{fmt}} ± {np.nanstd(v):{fmt}}")
+                else:
+                    cells.append(f"{v[0]:{fmt}}")
+            rows.append(f"| {sequence} | {variant} | {len(runs)} | " + " | ".join(cells) + " |")
+            print(rows[-1], flush=True)
+    print(f"\n{args.iterations} mapping iterations, {args.eval_frames} evaluation views per run\n")
+    print("\n".join(rows))
+
+
+if __name__ == "__main__":
+    main()
