@@ -47,8 +47,8 @@ class HashGridFunction(torch.autograd.Function):
 
 
 class HashGridBackward(torch.autograd.Function):
-    """(grad_x, grad_table) from grad_out, itself differentiable in grad_out and table (not in x: the interpolation's
-    mixed second derivatives are left out, as tiny-cuda-nn does)."""
+    """(grad_x, grad_table) from grad_out, itself differentiable in grad_out, x and table (second order through the
+    position gradient; the table gradient's own second order is linear in grad_out only)."""
 
     @staticmethod
     def forward(ctx, module, grad_out, x, table, scales, T: int, need_x: bool, need_table: bool):
@@ -65,16 +65,17 @@ class HashGridBackward(torch.autograd.Function):
     def backward(ctx, gg_x, gg_table):
         grad_out, x, table, scales = ctx.saved_tensors
         module, T = ctx.module, ctx.T
-        d_grad_out = None
-        d_table = None
+        d_grad_out = d_x = d_table = None
         if gg_x is not None and torch.any(gg_x != 0):
-            d_grad_out, d_table = module.backward_x_backward(
+            d_grad_out, d_x, d_table = module.backward_x_backward(
                 gg_x.contiguous(), grad_out, x, table, scales, T, bool(ctx.needs_input_grad[3])
             )
             if not ctx.needs_input_grad[3]:
                 d_table = None
+            if not ctx.needs_input_grad[2]:
+                d_x = None
         if gg_table is not None and gg_table.numel() == table.numel():
             # grad_table is linear in grad_out with the forward's weights: its adjoint is the forward itself.
             from_table = module.forward(x, gg_table.contiguous(), scales, T)
             d_grad_out = from_table if d_grad_out is None else d_grad_out + from_table
-        return None, d_grad_out, None, d_table, None, None, None, None
+        return None, d_grad_out, d_x, d_table, None, None, None, None

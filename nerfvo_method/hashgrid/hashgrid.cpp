@@ -176,21 +176,39 @@ inline void second_order_weights(const Cell& cell, const float* gg, float scale,
 
 template <int F>
 void backward_x_backward_impl(const float* ggp, const float* gp, const float* xp, const float* tp, const float* sp,
-                              float* dg, torch::Tensor d_table, int64_t N, int64_t L, int64_t T) {
+                              float* dg, float* dx, torch::Tensor d_table, int64_t N, int64_t L, int64_t T) {
   for (int64_t l = 0; l < L; ++l) {
     at::parallel_for(0, N, kGrain, [&](int64_t begin, int64_t end) {
       Cell cell;
       float s[8];
       for (int64_t n = begin; n < end; ++n) {
         cell.locate(xp + 3 * n, sp[l], l * T, T - 1);
-        second_order_weights(cell, ggp + 3 * n, sp[l], s);
+        const float* gg = ggp + 3 * n;
+        second_order_weights(cell, gg, sp[l], s);
+        const float* g = gp + (n * L + l) * F;
         float acc[F] = {};
+        float hx[3] = {0.f, 0.f, 0.f};
         for (int c = 0; c < 8; ++c) {
           const float* row = tp + cell.rows[c] * F;
-          for (int f = 0; f < F; ++f) acc[f] += s[c] * row[f];
+          float v = 0.f;
+          for (int f = 0; f < F; ++f) {
+            acc[f] += s[c] * row[f];
+            v += row[f] * g[f];
+          }
+          // x-x term: d^2 w_c / (do_d do_e) = sign_d sign_e w_third for d != e (zero for d == e)
+          for (int e = 0; e < 3; ++e) {
+            for (int d = 0; d < 3; ++d) {
+              if (d == e) continue;
+              const int third = 3 - d - e;
+              const float sd = (c >> d) & 1 ? 1.f : -1.f, se = (c >> e) & 1 ? 1.f : -1.f;
+              hx[e] += gg[d] * sd * se * cell.w[third][(c >> third) & 1] * v;
+            }
+          }
         }
         float* o = dg + (n * L + l) * F;
         for (int f = 0; f < F; ++f) o[f] = acc[f];
+        const float s2 = sp[l] * sp[l];
+        for (int e = 0; e < 3; ++e) dx[3 * n + e] += s2 * hx[e];
       }
     });
   }
@@ -256,8 +274,9 @@ torch::Tensor backward_x(torch::Tensor grad_out, torch::Tensor x, torch::Tensor 
 // Second order, for losses on the density gradient (normals): given gg = dLoss/dgrad_x [N, 3],
 //   dLoss/dgrad_out[n, l*F + f] = sum_c s_c * table[row_c, f]
 //   dLoss/dtable[row_c, f]     += s_c * grad_out[n, l*F + f]
-// with s_c = scale_l * sum_d gg[n, d] * dw_c/do_d. The x-x term (the interpolation's mixed second derivatives) is
-// left out, as tiny-cuda-nn does.
+//   dLoss/dx[n, e]             += scale_l^2 * sum_c sum_{d != e} gg[n, d] * d^2 w_c / (do_d do_e) * <table[row_c], grad_out[n, l]>
+// with s_c = scale_l * sum_d gg[n, d] * dw_c/do_d. (The interpolation's mixed second derivatives: the positions depend
+// on the camera poses, whose gradient the normal loss reaches through them.)
 std::vector<torch::Tensor> backward_x_backward(torch::Tensor gg, torch::Tensor grad_out, torch::Tensor x, torch::Tensor table,
                                                torch::Tensor scales, int64_t T, bool need_table) {
   check(x, table, scales, T);
@@ -265,11 +284,12 @@ std::vector<torch::Tensor> backward_x_backward(torch::Tensor gg, torch::Tensor g
   check_grad(grad_out, N, L * F);
   TORCH_CHECK(gg.sizes() == x.sizes() && gg.is_contiguous() && gg.scalar_type() == torch::kFloat32, "gg: [N, 3] float32");
   auto d_grad_out = torch::empty({N, L * F}, x.options());
+  auto d_x = torch::zeros({N, 3}, x.options());
   torch::Tensor d_table = need_table ? torch::zeros_like(table) : torch::Tensor();
   DISPATCH_F(F, (backward_x_backward_impl<kF>(gg.data_ptr<float>(), grad_out.data_ptr<float>(), x.data_ptr<float>(),
                                               table.data_ptr<float>(), scales.data_ptr<float>(),
-                                              d_grad_out.data_ptr<float>(), d_table, N, L, T)));
-  return {d_grad_out, d_table};
+                                              d_grad_out.data_ptr<float>(), d_x.data_ptr<float>(), d_table, N, L, T)));
+  return {d_grad_out, d_x, d_table};
 }
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {

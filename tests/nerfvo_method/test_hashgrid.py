@@ -66,13 +66,18 @@ def test_second_order_through_the_position_gradient_matches_autograd(config):
     ref, ours = _pair(*config)
     x = _points(1000)
     head = torch.randn(ref.get_out_dim())
+    position_grads = []
     for encoding in (ref, ours):
         xx = x.clone().requires_grad_()
         density = torch.tanh(encoding(xx)) @ head
         (gradient,) = torch.autograd.grad(density.sum(), xx, create_graph=True)
         (gradient**2).sum().backward()
+        position_grads.append(xx.grad)
     scale = ref.hash_table.grad.abs().max().item()
     torch.testing.assert_close(ours.hash_table.grad, ref.hash_table.grad, rtol=1e-4, atol=1e-5 * scale)
+    # ... and the positions (the camera poses' path), mixed second derivatives of the interpolation included
+    scale = position_grads[0].abs().max().item()
+    torch.testing.assert_close(position_grads[1], position_grads[0], rtol=1e-3, atol=1e-4 * scale)
 
 
 def test_positions_only_gradient_leaves_the_table_alone():
@@ -116,13 +121,25 @@ def test_fast_contraction_equals_nerfstudios():
     torch.testing.assert_close(xb.grad, xa.grad)
 
 
+def _train_loss(pipeline, ray_bundle, batch, step):
+    import copy
+
+    model = pipeline.model
+    outputs = model(copy.deepcopy(ray_bundle))  # the camera optimizer adjusts the bundle in place
+    metrics = model.get_metrics_dict(outputs, batch)
+    return model.get_loss_dict(outputs, batch, metrics)
+
+
 def test_short_training_reaches_the_same_loss_with_either_path(tiny_sequence, tmp_path):
+    """On the same rays, the first iteration's loss and every parameter's gradient agree to float tolerance; after
+    30 iterations (where sampling's discontinuities have amplified rounding differences) both have trained to a
+    similar loss."""
     from nerfstudio.engine.optimizers import Optimizers
 
     from nerfvo_method.method import build_method
     from nerfvo_method.profiles import apply_cpu_profile
 
-    losses = {}
+    pipelines, optimizers = {}, {}
     for fast in (False, True):
         config = build_method().config
         apply_cpu_profile(config)
@@ -137,23 +154,35 @@ def test_short_training_reaches_the_same_loss_with_either_path(tiny_sequence, tm
         encodings = [m for m in pipeline.modules() if isinstance(m, HashEncoding)]
         assert len(encodings) == 3 and all(isinstance(m, CPUHashEncoding) == fast for m in encodings)
         pipeline.train()
-        optimizers = Optimizers(config.optimizers, pipeline.get_param_groups())
-        history = []
-        for step in range(30):
-            optimizers.zero_grad_all()
-            torch.manual_seed(100 + step)
-            _, loss_dict, _ = pipeline.get_train_loss_dict(step)
+        pipelines[fast] = pipeline
+        optimizers[fast] = Optimizers(config.optimizers, pipeline.get_param_groups())
+    for name, value in pipelines[False].state_dict().items():  # the same start (and the same parameter names)
+        torch.testing.assert_close(pipelines[True].state_dict()[name], value)
+    history = {False: [], True: []}
+    first = {}
+    for step in range(36):
+        ray_bundle, batch = pipelines[False].datamanager.next_train(step)  # the same rays for both
+        for fast, pipeline in pipelines.items():
+            optimizers[fast].zero_grad_all()
+            torch.manual_seed(100 + step)  # the same stratified samples
+            if step >= 30:  # held out: the trained fields on rays they did not train on
+                with torch.no_grad():
+                    history[fast].append(float(_train_loss(pipeline, ray_bundle, batch, step)["rgb_loss"]))
+                continue
+            loss_dict = _train_loss(pipeline, ray_bundle, batch, step)
             loss = sum(loss_dict.values())
             loss.backward()
-            optimizers.optimizer_step_all()
-            history.append(float(loss_dict["rgb_loss"]))
-        assert history[-1] < 0.8 * history[0]  # it trains
-        # the trained fields on the same held-out rays (a single batch's loss is too noisy to compare)
-        held_out = []
-        for k in range(6):
-            torch.manual_seed(10_000 + k)
-            with torch.no_grad():
-                _, loss_dict, _ = pipeline.get_train_loss_dict(30 + k)
-            held_out.append(float(loss_dict["rgb_loss"]))
-        losses[fast] = sum(held_out) / len(held_out)
-    assert abs(losses[True] - losses[False]) < 0.1 * losses[False], losses
+            if step == 0:
+                first[fast] = (float(loss), {n: p.grad.clone() for n, p in pipeline.named_parameters()
+                                             if p.grad is not None})
+            optimizers[fast].optimizer_step_all()
+            history[fast].append(float(loss_dict["rgb_loss"]))
+    (loss_torch, grads_torch), (loss_ours, grads_ours) = first[False], first[True]
+    assert loss_ours == pytest.approx(loss_torch, rel=1e-4)
+    assert grads_ours.keys() == grads_torch.keys()
+    for name, g in grads_torch.items():
+        torch.testing.assert_close(grads_ours[name], g, rtol=1e-3, atol=1e-4 * float(g.abs().max()) + 1e-9)
+    for fast in (False, True):
+        assert history[fast][29] < 0.8 * history[fast][0]  # it trains
+    held_out = {fast: sum(h[30:]) / 6 for fast, h in history.items()}
+    assert abs(held_out[True] - held_out[False]) < 0.35 * held_out[False], held_out
