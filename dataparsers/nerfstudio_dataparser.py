@@ -50,10 +50,16 @@ class NerfVODataParserConfig(DataParserConfig):
     """Where the tracking results are written (set by ns-train to the run's folder) and read back from on load."""
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     """Settings of the tracker."""
-    dense_prior: Literal["auto", "mvs", "sparse", "ground-truth", "none"] = "auto"
-    """Dense depth/normal prior per keyframe: 'mvs' (plane-sweep stereo with the neighbouring keyframes), 'sparse'
-    (the patch depths alone), 'ground-truth' (the dataset's depth, an oracle), 'none'; 'auto': 'mvs' with the
-    tracker's poses, 'none' with ground-truth poses."""
+    dense_prior: Literal["auto", "mvs", "omnidata", "sparse", "ground-truth", "none"] = "auto"
+    """Dense depth/normal prior per keyframe: 'mvs' (plane-sweep stereo with the neighbouring keyframes), 'omnidata'
+    (the paper's DPT-Hybrid networks; needs --omnidata-depth-checkpoint), 'sparse' (the patch depths alone),
+    'ground-truth' (the dataset's depth, an oracle), 'none'; 'auto': 'mvs' with the tracker's poses, 'none' with
+    ground-truth poses."""
+    omnidata_depth_checkpoint: Optional[Path] = None
+    """Omnidata's DPT-Hybrid depth checkpoint (omnidata_dpt_depth_v2.ckpt or omnidata_depth_dpt_hybrid.pth); never
+    downloaded."""
+    omnidata_normal_checkpoint: Optional[Path] = None
+    """Omnidata's DPT-Hybrid normal checkpoint; without it the normals come from the aligned depth."""
     alignment: Optional[Literal["none", "min-max", "least-squares", "gaussian", "gaussian-relaxed"]] = None
     """Alignment of the dense depth to the patch depths; None: the backend's default (mvs and sparse are at the
     tracker's scale already, ground truth is scaled by least squares)."""
@@ -99,7 +105,19 @@ class NerfVODataParser(DataParser):
         backend = self._backend()
         if self._priors is not None or backend == "none":
             return self._priors or {}
-        if backend in ("mvs", "sparse") and self.config.pose_source != "tracker":
+        omnidata = None
+        if backend == "omnidata":
+            from nerfvo_method.geometry.omnidata import OmnidataPredictor
+
+            if self.config.omnidata_depth_checkpoint is None:
+                raise DataError("the 'omnidata' prior needs --pipeline.datamanager.dataparser.omnidata-depth-checkpoint "
+                                "(Omnidata's DPT-Hybrid depth weights; nothing is downloaded)")
+            try:
+                omnidata = OmnidataPredictor(self.config.omnidata_depth_checkpoint,
+                                             self.config.omnidata_normal_checkpoint)
+            except (FileNotFoundError, ValueError) as err:
+                raise DataError(str(err)) from None
+        if backend in ("mvs", "sparse", "omnidata") and self.config.pose_source != "tracker":
             raise DataError(f"{stream.root}: the '{backend}' prior needs the tracker's patches (--pose-source tracker)")
         folder = self.config.run_dir / "keyframe_priors" if self.config.run_dir is not None else None
         intr = stream.intrinsics.as_array()
@@ -129,7 +147,8 @@ class NerfVODataParser(DataParser):
             alignment = self.config.alignment
             if backend == "ground-truth" and self.config.pose_source == "ground-truth":
                 alignment = alignment or "none"  # metric depth for metric poses
-            prior = dense_prior(backend, view(k), neighbours, gt_depth=gt_depth, alignment=alignment)
+            prior = dense_prior(backend, view(k), neighbours, gt_depth=gt_depth, alignment=alignment,
+                                omnidata=omnidata)
             priors[k] = prior
             if cached is not None:
                 cached.parent.mkdir(parents=True, exist_ok=True)

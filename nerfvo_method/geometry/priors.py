@@ -13,9 +13,11 @@ from nerfvo_method.geometry.mvs import MVSConfig, plane_sweep
 from nerfvo_method.geometry.normals import normals_from_depth
 from tracker.patches import patch_pixels
 
-Backend = Literal["mvs", "sparse", "ground-truth", "none"]
-DEFAULT_ALIGNMENT = {"mvs": "none", "sparse": "none", "ground-truth": "least-squares", "none": "none"}
-"""mvs and sparse are at the tracker's scale already; a metric ground truth is scaled to it."""
+Backend = Literal["mvs", "omnidata", "sparse", "ground-truth", "none"]
+DEFAULT_ALIGNMENT = {"mvs": "none", "omnidata": "gaussian", "sparse": "none", "ground-truth": "least-squares",
+                     "none": "none"}
+"""mvs and sparse are at the tracker's scale already; a metric ground truth is scaled to it; Omnidata's relative
+depth is aligned by the paper's equation 4."""
 
 
 @dataclass(frozen=True)
@@ -66,7 +68,7 @@ def _with_normals(depth: np.ndarray, confidence: np.ndarray, intrinsics: np.ndar
 
 def dense_prior(backend: Backend, view: KeyframeView, neighbours: list[KeyframeView],
                 gt_depth: Optional[np.ndarray] = None, alignment: Optional[str] = None,
-                mvs: MVSConfig = MVSConfig()) -> DensePrior:
+                mvs: MVSConfig = MVSConfig(), omnidata=None) -> DensePrior:
     """Dense depth, normals and confidence for `view`, aligned to its patch depths."""
     h, w = view.image.shape[:2]
     method = alignment or DEFAULT_ALIGNMENT[backend]
@@ -97,4 +99,13 @@ def dense_prior(backend: Backend, view: KeyframeView, neighbours: list[KeyframeV
         if method != "none":
             depth = align(method, depth.astype(np.float64), view.patch_uv, view.patch_depth)
         return _with_normals(depth, confident & (depth > 0), view.intrinsics)
+    if backend == "omnidata":
+        if omnidata is None:
+            raise ValueError("the omnidata prior needs an OmnidataPredictor (its checkpoint files)")
+        relative, normal = omnidata(view.image)
+        depth = align(method, relative.astype(np.float64), view.patch_uv, view.patch_depth)
+        confident = depth > 0
+        if normal is None:  # no normal network: normals from the aligned depth
+            return _with_normals(depth, confident, view.intrinsics)
+        return DensePrior(depth, confident, normal, np.isfinite(normal).all(-1))
     raise ValueError(f"unknown dense prior backend {backend!r}")
