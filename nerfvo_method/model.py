@@ -41,6 +41,13 @@ class NerfVOModelConfig(NerfactoModelConfig):
     outputs and gradients; the hash grids fall back to nerfstudio's code when the extension cannot build)."""
 
 
+def _zero_gauge_gradient(grad):
+    """The gradient of the pose corrections with the first keyframe's row zeroed (the gauge)."""
+    grad = grad.clone()
+    grad[0] = 0
+    return grad
+
+
 def unshade_normals(shaded):
     """nerfstudio's NormalsShader maps unit normals n in [-1, 1] to (n + 1) / 2; this is its exact inverse."""
     return 2.0 * shaded - 1.0
@@ -65,8 +72,13 @@ class NerfVOModel(NerfactoModel):
             super().populate_modules()
         # The normal loss trains the density through its gradient (second order), not only through the weights.
         self.field.differentiable_normals = self.config.normal_loss_mult > 0 and self.config.predict_normals
-        # Joint pose optimisation: one SE(3) correction per keyframe; the first keyframe is the gauge.
-        self.camera_optimizer.non_trainable_camera_indices = torch.tensor([0], dtype=torch.long)
+        # Joint pose optimisation: one SE(3) correction per keyframe; the first keyframe is the gauge. (nerfstudio's
+        # `non_trainable_camera_indices` index the batch of requested cameras, not the cameras: with it, the first
+        # ray of every batch, and any single camera asked for alone, got the identity. Instead the first keyframe's
+        # correction never receives a gradient, so it stays the zero it starts at.)
+        adjustment = getattr(self.camera_optimizer, "pose_adjustment", None)
+        if adjustment is not None:
+            adjustment.register_hook(_zero_gauge_gradient)
 
     def get_outputs(self, ray_bundle: RayBundle):
         outputs = super().get_outputs(ray_bundle)

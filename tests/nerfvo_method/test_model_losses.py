@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -54,11 +55,23 @@ def test_ground_truth_prior_depth_is_the_scaled_dataset_depth(tiny_sequence, tmp
 def test_first_keyframe_is_the_gauge_of_the_pose_correction(tiny_sequence, tmp_path):
     pipeline = _pipeline(tiny_sequence, tmp_path, pose_source="ground-truth", dense_prior="none")
     optimizer = pipeline.model.camera_optimizer
+    # a gradient step reaches every keyframe's correction but the first one's
+    (optimizer(torch.tensor([2, 0, 1, 3])) * torch.randn(4, 3, 4)).sum().backward()
+    grad = optimizer.pose_adjustment.grad
+    assert torch.all(grad[0] == 0) and grad[1:4].abs().sum() > 0
     with torch.no_grad():
-        optimizer.pose_adjustment.normal_(0, 0.1)
-    corrections = optimizer(torch.arange(3))
-    assert torch.allclose(corrections[0], torch.eye(4)[:3, :4])
-    assert not torch.allclose(corrections[1], torch.eye(4)[:3, :4])
+        optimizer.pose_adjustment[1:].normal_(0, 0.1)
+    # the first keyframe stays at identity wherever it stands in a batch; the others are corrected, also when
+    # asked for alone or first (nerfstudio's non_trainable_camera_indices would give the first entry identity)
+    corrections = optimizer(torch.tensor([2, 0, 1]))
+    assert torch.allclose(corrections[1], torch.eye(4)[:3, :4])
+    assert not torch.allclose(corrections[0], torch.eye(4)[:3, :4])
+    assert not torch.allclose(optimizer(torch.tensor([2]))[0], torch.eye(4)[:3, :4])
+    refined = pipeline.refined_world_from_cam()
+    cameras = pipeline.datamanager.train_dataparser_outputs.metadata["world_from_cam"]
+    keyframes = pipeline.datamanager.train_dataparser_outputs.metadata["stream_indices"]
+    assert np.allclose(refined[0], cameras[keyframes[0]], atol=1e-5)  # the gauge keeps its tracker pose
+    assert not np.allclose(refined[2], cameras[keyframes[2]], atol=1e-3)  # the others carry their corrections
 
 
 def test_normal_loss_trains_the_density_through_its_gradient(tiny_sequence, tmp_path):
