@@ -10,42 +10,9 @@ cost). Both pipelines start from the same seed, so their losses can be compared 
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
-
-def make_step(data: Path, profile: str, rays: int, cpu_hash_encoding: bool):
-    import torch
-    from nerfstudio.engine.optimizers import Optimizers
-
-    from nerfvo_method.method import build_method
-    from nerfvo_method.profiles import resolve_profile
-
-    config = build_method().config
-    config.pipeline.datamanager.dataparser.data = data
-    config.pipeline.datamanager.dataparser.pose_source = "ground-truth"
-    resolve_profile(config, profile)
-    config.machine.device_type = "cpu"
-    config.pipeline.datamanager.train_num_rays_per_batch = rays
-    config.pipeline.model.cpu_hash_encoding = cpu_hash_encoding
-    torch.manual_seed(0)
-    pipeline = config.pipeline.setup(device="cpu", test_mode="val")
-    pipeline.train()
-    optimizers = Optimizers(config.optimizers, pipeline.get_param_groups())
-    state = {"step": 0}
-
-    def step() -> tuple[float, float]:
-        start = time.perf_counter()
-        optimizers.zero_grad_all()
-        torch.manual_seed(1000 + state["step"])  # the same rays for both pipelines
-        _, loss_dict, _ = pipeline.get_train_loss_dict(state["step"])
-        loss = sum(loss_dict.values())
-        loss.backward()
-        optimizers.optimizer_step_all()
-        state["step"] += 1
-        return time.perf_counter() - start, float(loss)
-
-    return step
+from training_step import make_step
 
 
 def main() -> None:

@@ -13,40 +13,19 @@ import json
 import resource
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 
 def measure(data: Path, profile: str, iterations: int, rays: int | None) -> dict:
     import torch
-    from nerfstudio.engine.optimizers import Optimizers
 
-    from nerfvo_method.method import build_method
-    from nerfvo_method.profiles import resolve_profile
+    from training_step import make_step
 
-    config = build_method().config
-    config.pipeline.datamanager.dataparser.data = data
-    config.pipeline.datamanager.dataparser.pose_source = "ground-truth"
-    resolve_profile(config, profile)
-    config.machine.device_type = "cpu"
-    if rays is not None:
-        config.pipeline.datamanager.train_num_rays_per_batch = rays
-    pipeline = config.pipeline.setup(device="cpu", test_mode="val")
-    pipeline.train()
-    optimizers = Optimizers(config.optimizers, pipeline.get_param_groups())
-    times = []
-    for step in range(iterations + 2):
-        start = time.perf_counter()
-        optimizers.zero_grad_all()
-        _, loss_dict, _ = pipeline.get_train_loss_dict(step)
-        loss = sum(loss_dict.values())
-        loss.backward()
-        optimizers.optimizer_step_all()
-        times.append(time.perf_counter() - start)
-    times = times[2:]  # warm-up
+    step = make_step(data, profile, rays)
+    times = [step()[0] for _ in range(iterations + 2)][2:]  # two warm-up iterations
     return {
         "profile": profile,
-        "rays": config.pipeline.datamanager.train_num_rays_per_batch,
+        "rays": step.rays,
         "seconds_per_iteration": sum(times) / len(times),
         "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "threads": torch.get_num_threads(),

@@ -105,18 +105,6 @@ class NerfVODataParser(DataParser):
         backend = self._backend()
         if self._priors is not None or backend == "none":
             return self._priors or {}
-        omnidata = None
-        if backend == "omnidata":
-            from nerfvo_method.geometry.omnidata import OmnidataPredictor
-
-            if self.config.omnidata_depth_checkpoint is None:
-                raise DataError("the 'omnidata' prior needs --pipeline.datamanager.dataparser.omnidata-depth-checkpoint "
-                                "(Omnidata's DPT-Hybrid depth weights; nothing is downloaded)")
-            try:
-                omnidata = OmnidataPredictor(self.config.omnidata_depth_checkpoint,
-                                             self.config.omnidata_normal_checkpoint)
-            except (FileNotFoundError, ValueError) as err:
-                raise DataError(str(err)) from None
         if backend in ("mvs", "sparse", "omnidata") and self.config.pose_source != "tracker":
             raise DataError(f"{stream.root}: the '{backend}' prior needs the tracker's patches (--pose-source tracker)")
         folder = self.config.run_dir / "keyframe_priors" if self.config.run_dir is not None else None
@@ -147,6 +135,7 @@ class NerfVODataParser(DataParser):
             alignment = self.config.alignment
             if backend == "ground-truth" and self.config.pose_source == "ground-truth":
                 alignment = alignment or "none"  # metric depth for metric poses
+            omnidata = self._omnidata() if backend == "omnidata" else None  # loaded only if a prior is computed
             prior = dense_prior(backend, view(k), neighbours, gt_depth=gt_depth, alignment=alignment,
                                 omnidata=omnidata)
             priors[k] = prior
@@ -160,6 +149,18 @@ class NerfVODataParser(DataParser):
                           f"({coverage:.0%} of pixels confident) in {time.perf_counter() - start:.1f} s")
         self._priors = priors
         return priors
+
+    def _omnidata(self):
+        """Omnidata's networks from the configured checkpoints (cached by OmnidataPredictor), or a DataError."""
+        from nerfvo_method.geometry.omnidata import OmnidataPredictor
+
+        if self.config.omnidata_depth_checkpoint is None:
+            raise DataError("the 'omnidata' prior needs --pipeline.datamanager.dataparser.omnidata-depth-checkpoint "
+                            "(Omnidata's DPT-Hybrid depth weights; nothing is downloaded)")
+        try:
+            return OmnidataPredictor(self.config.omnidata_depth_checkpoint, self.config.omnidata_normal_checkpoint)
+        except (FileNotFoundError, ValueError) as err:
+            raise DataError(str(err)) from None
 
     def _ground_truth(self, stream: FrameStream):
         if not stream.has_gt_poses:

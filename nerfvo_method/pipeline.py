@@ -50,19 +50,20 @@ class NerfVOPipeline(VanillaPipeline):
         transform = outputs.metadata["scene_transform"]
         return transform.poses_from_nerf(nerfstudio_to_opencv(np.stack(poses)))
 
-    def write_refined_trajectory(self, path: Path) -> None:
-        """TUM file of every frame (timestamps as the dataset's): the refined keyframe poses, and each other frame
-        placed on its nearest keyframe by its tracked relative pose."""
+    def refined_every_frame(self) -> np.ndarray:
+        """(N, 4, 4) every frame's camera-to-world in the tracker's world: the refined keyframe poses, and each other
+        frame placed on its nearest keyframe by its tracked relative pose (NaN where the source poses have gaps)."""
         from nerfvo_method.trajectory import place_frames
-        from tracker.trajectory_io import write_tum
 
         metadata = self.datamanager.train_dataparser_outputs.metadata
-        stream = metadata["frame_stream"]
         keyframes = np.asarray(metadata["stream_indices"], np.int64)
-        refined = self.refined_world_from_cam()
-        if "world_from_cam" in metadata:
-            placed = place_frames(np.asarray(metadata["world_from_cam"]), keyframes, refined)
-            valid = np.all(np.isfinite(placed.reshape(len(placed), -1)), axis=1)  # ground truth may have gaps
-            write_tum(path, stream.timestamps[valid], placed[valid])
-        else:
-            write_tum(path, stream.timestamps[keyframes], refined)
+        return place_frames(np.asarray(metadata["world_from_cam"]), keyframes, self.refined_world_from_cam())
+
+    def write_refined_trajectory(self, path: Path) -> None:
+        """TUM file of `refined_every_frame` (timestamps as the dataset's)."""
+        from tracker.trajectory_io import write_tum
+
+        stream = self.datamanager.train_dataparser_outputs.metadata["frame_stream"]
+        placed = self.refined_every_frame()
+        valid = np.all(np.isfinite(placed.reshape(len(placed), -1)), axis=1)  # ground truth may have gaps
+        write_tum(path, stream.timestamps[valid], placed[valid])

@@ -94,16 +94,17 @@ def tsdf_fusion(colors: Sequence[np.ndarray], depths: Sequence[np.ndarray], view
 
 def _depth_bounds(depths, views, max_depth, stride: int = 4):
     """Bounding box of the depth maps' points in the world (every `stride`-th pixel), or (None, None)."""
+    from nerfvo_method.geometry.normals import backproject
+
     points = []
     for depth, view in zip(depths, views):
-        d = np.asarray(depth)[::stride, ::stride]
-        v, u = np.nonzero((d > 0) & (d < max_depth))
-        if len(u) == 0:
+        d = np.asarray(depth, np.float64)
+        cam = backproject(d, view.K[[0, 1, 0, 1], [0, 1, 2, 2]])[::stride, ::stride]
+        keep = (cam[..., 2] > 0) & (cam[..., 2] < max_depth)
+        if not keep.any():
             continue
-        z = d[v, u]
-        cam = np.c_[(u * stride - view.K[0, 2]) / view.K[0, 0] * z, (v * stride - view.K[1, 2]) / view.K[1, 1] * z, z]
         world_from_cam = np.linalg.inv(view.cam_from_world)
-        points.append(cam @ world_from_cam[:3, :3].T + world_from_cam[:3, 3])
+        points.append(cam[keep] @ world_from_cam[:3, :3].T + world_from_cam[:3, 3])
     if not points:
         return None, None
     points = np.concatenate(points)

@@ -34,12 +34,11 @@ def evenly_spaced(count: int, wanted: int) -> np.ndarray:
     return np.unique(np.linspace(0, count - 1, min(wanted, count)).round().astype(np.int64))
 
 
-def _z_from_distance(distance: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Ray distance (unit ray directions, as nerfstudio renders) -> z-depth, for an OpenCV pinhole K."""
-    h, w = distance.shape
-    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    norm = np.sqrt(((u - K[0, 2]) / K[0, 0]) ** 2 + ((v - K[1, 2]) / K[1, 1]) ** 2 + 1.0)
-    return distance / norm
+def _z_from_distance(distance: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
+    """Ray distance (unit ray directions, as nerfstudio renders) -> z-depth, for intrinsics fx fy cx cy."""
+    from nerfvo_method.geometry.normals import backproject
+
+    return distance / np.linalg.norm(backproject(np.ones_like(distance), intrinsics), axis=-1)
 
 
 def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None,
@@ -48,7 +47,6 @@ def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None
 
     from dataparsers.nerfstudio_dataparser import make_cameras
     from nerfvo_method.conventions import opencv_to_nerfstudio
-    from nerfvo_method.trajectory import place_frames
 
     options = options or EvalOptions()
     say = console.print if console is not None else print
@@ -66,7 +64,7 @@ def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None
     gt = stream.gt_poses()
     tracked = np.asarray(metadata["world_from_cam"])
     refined_keyframes = pipeline.refined_world_from_cam()
-    refined = place_frames(tracked, keyframes, refined_keyframes)
+    refined = pipeline.refined_every_frame()
 
     # ---- trajectory -----------------------------------------------------------------------------------------
     scores: dict[str, ATE] = {
@@ -87,7 +85,7 @@ def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None
     cameras = make_cameras(nerf_poses, stream.intrinsics).to(pipeline.device)
     K = stream.intrinsics.K()
     image_metrics = ImageMetrics()
-    per_frame, colors, depths, views, grid = [], [], [], [], []
+    per_frame, colors, depths, views, grid, gt_images = [], [], [], [], [], []
     show = set(frames[evenly_spaced(len(frames), options.picture_frames)].tolist())
     render_start = time.perf_counter()
     model_config = pipeline.model.config
@@ -101,10 +99,11 @@ def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None
         finally:
             model_config.predict_normals = predict_normals
         rgb = outputs["rgb"].cpu()
-        image = torch.from_numpy(stream.image(int(i))).float() / 255.0
+        gt_images.append(stream.image(int(i)))
+        image = torch.from_numpy(gt_images[-1]).float() / 255.0
         per_frame.append({"frame": int(i), **image_metrics(rgb, image)})
         distance = outputs["depth"][..., 0].cpu().numpy().astype(np.float64)
-        z = _z_from_distance(distance, K) / transform.scale * to_gt.scale  # NeRF units -> ground-truth metres
+        z = _z_from_distance(distance, stream.intrinsics.as_array()) / transform.scale * to_gt.scale  # -> metres
         gt_depth = stream.gt_depth(int(i))
         cam_from_world = np.linalg.inv(gt[i])
         views.append(mesh_metrics.View(K, cam_from_world, stream.intrinsics.width, stream.intrinsics.height, gt_depth))
@@ -125,7 +124,7 @@ def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None
         f"SSIM {metrics['novel_views']['ssim']:.3f} ({render_seconds:.0f} s)")
 
     # ---- geometry -------------------------------------------------------------------------------------------------
-    reference, reference_source = _reference_mesh(gt_mesh, stream, frames, views, options)
+    reference, reference_source = _reference_mesh(gt_mesh, stream, gt_images, views, options)
     if reference is not None:
         extent = float(np.linalg.norm(np.ptp(reference.vertices, axis=0))) if len(reference.vertices) else 1.0
         voxel = options.voxel_size or max(extent / 200.0, 0.01)
@@ -178,7 +177,7 @@ def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None
     return metrics
 
 
-def _reference_mesh(gt_mesh, stream, frames, views, options):
+def _reference_mesh(gt_mesh, stream, gt_images, views, options):
     if gt_mesh is not None:
         if not Path(gt_mesh).is_file():
             raise SystemExit(f"nerfvo-eval: {gt_mesh}: no such file")
@@ -188,8 +187,7 @@ def _reference_mesh(gt_mesh, stream, frames, views, options):
     if all(v.depth is not None for v in views):
         extent = float(np.max([np.percentile(v.depth[v.depth > 0], 99) for v in views if (v.depth > 0).any()]))
         voxel = options.voxel_size or max(extent / 100.0, 0.01)
-        colors = [stream.image(int(i)) for i in frames]
-        mesh = mesh_metrics.tsdf_fusion(colors, [v.depth for v in views], views, voxel, extent * 1.05)
+        mesh = mesh_metrics.tsdf_fusion(gt_images, [v.depth for v in views], views, voxel, extent * 1.05)
         return mesh, "TSDF of the ground-truth depth at the evaluation frames"
     return None, None
 
