@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Optional, Tuple, Type
@@ -18,7 +17,8 @@ from dataparsers.detect import open_stream
 from dataparsers.stream import DataError, FrameStream, Intrinsics
 from tracker.config import TrackerConfig
 from nerfvo_method.conventions import opencv_to_nerfstudio
-from nerfvo_method.scene_transform import SceneTransform
+from nerfvo_method.keyframe_files import has_keyframes
+from nerfvo_method.scene_transform import SCENE_TRANSFORM, SceneTransform
 
 
 @dataclass
@@ -70,93 +70,65 @@ class NerfVODataParserConfig(DataParserConfig):
         return open_stream(self.data, self.format, self.start, self.end, self.stride, self.resize, self.calibration)
 
 
-@dataclass(frozen=True)
-class NerfPrior:
-    """A keyframe's dense prior in the NeRF's frame: distances scaled, normals rotated into the NeRF's world."""
-
-    depth: torch.Tensor
-    """(H, W, 1) z-depth in NeRF units (0: none)"""
-    depth_mask: torch.Tensor
-    """(H, W, 1) bool"""
-    normal: torch.Tensor
-    """(H, W, 3) unit normals in the NeRF's world frame"""
-    normal_mask: torch.Tensor
-    """(H, W, 1) bool"""
-
-
 @dataclass
 class NerfVODataParser(DataParser):
-    """Builds nerfstudio cameras for a frame stream: the tracker's keyframes at its poses (or, as an oracle, every
-    frame at its ground-truth pose), with a dense depth/normal prior per keyframe."""
+    """Builds nerfstudio cameras for a frame stream. Three modes, chosen once:
+
+    - 'stream' (the tracker's poses, a new run): one placeholder camera per frame, the capacity of the keyframe
+      store; the datamanager starts the tracker and the dense stage and fills the cameras as keyframes arrive.
+    - 'replay' (the tracker's poses, a run directory that holds keyframes: ns-viewer, ns-export, nerfvo-eval, a
+      resumed run): the run's keyframes at their saved poses.
+    - 'ground-truth' (an oracle): every frame with a finite ground-truth pose at that pose."""
 
     config: NerfVODataParserConfig
-    _tracking: Optional[object] = None
-    _priors: Optional[dict] = None
+    _mode: Optional[str] = None
 
-    def _backend(self) -> str:
+    def backend(self) -> str:
         if self.config.dense_prior != "auto":
             return self.config.dense_prior
         return "mvs" if self.config.pose_source == "tracker" else "none"
 
-    def _dense_priors(self, stream: FrameStream, poses: np.ndarray, keyframes: np.ndarray) -> dict:
-        """Dense prior of every keyframe (stream position -> DensePrior), computed once and kept in the run folder."""
-        from nerfvo_method.geometry.priors import DensePrior, KeyframeView, dense_prior
+    def mode(self) -> str:
+        if self._mode is None:
+            run_dir = self.config.run_dir
+            if self.config.pose_source == "ground-truth":
+                self._mode = "ground-truth"
+            elif run_dir is not None and has_keyframes(run_dir) and (run_dir / SCENE_TRANSFORM).is_file():
+                self._mode = "replay"
+            else:
+                self._mode = "stream"
+        return self._mode
 
-        backend = self._backend()
-        if self._priors is not None or backend == "none":
-            return self._priors or {}
+    def make_dense_stage(self, stream: FrameStream):
+        """The dense-geometry stage this configuration asks for (Omnidata's networks load with the first prior)."""
+        from nerfvo_method.geometry.stage import DenseStage, DenseStageConfig
+
+        backend = self.backend()
         if backend in ("mvs", "sparse", "omnidata") and self.config.pose_source != "tracker":
             raise DataError(f"{stream.root}: the '{backend}' prior needs the tracker's patches (--pose-source tracker)")
-        folder = self.config.run_dir / "keyframe_priors" if self.config.run_dir is not None else None
-        intr = stream.intrinsics.as_array()
-        patches = self._tracking.patches if self._tracking is not None else {}
-        views = {}
+        if backend == "ground-truth" and not stream.has_gt_depth:
+            raise DataError(f"{stream.root}: no ground-truth depth for the 'ground-truth' prior")
+        if backend == "omnidata":
+            self._check_omnidata()
+        alignment = self.config.alignment
+        if backend == "ground-truth" and self.config.pose_source == "ground-truth":
+            alignment = alignment or "none"  # metric depth for metric poses
+        config = DenseStageConfig(backend=backend, alignment=alignment, neighbours=self.config.mvs_neighbours)
+        return DenseStage(config, gt_depth=stream.gt_depth, omnidata=self._omnidata)
 
-        def view(k: int) -> KeyframeView:
-            if k not in views:
-                uv, depth = patches.get(k, (np.zeros((0, 2)), np.zeros(0)))
-                views[k] = KeyframeView(stream.image(k), intr, poses[k], uv, depth)
-            return views[k]
-
-        priors = {}
-        start = time.perf_counter()
-        for k in map(int, keyframes):
-            cached = folder / f"{k:06d}.npz" if folder is not None else None
-            if cached is not None and cached.is_file():
-                data = np.load(cached)
-                priors[k] = DensePrior(data["depth"].astype(np.float32), data["depth_confidence"],
-                                       data["normal"].astype(np.float32), data["normal_confidence"])
-                continue
-            order = np.argsort(np.abs(keyframes - k), kind="stable")
-            neighbours = [view(int(j)) for j in keyframes[order] if j != k][: self.config.mvs_neighbours]
-            gt_depth = stream.gt_depth(k) if backend == "ground-truth" else None
-            if backend == "ground-truth" and gt_depth is None:
-                raise DataError(f"{stream.root}: no ground-truth depth for the 'ground-truth' prior")
-            alignment = self.config.alignment
-            if backend == "ground-truth" and self.config.pose_source == "ground-truth":
-                alignment = alignment or "none"  # metric depth for metric poses
-            omnidata = self._omnidata() if backend == "omnidata" else None  # loaded only if a prior is computed
-            prior = dense_prior(backend, view(k), neighbours, gt_depth=gt_depth, alignment=alignment,
-                                omnidata=omnidata)
-            priors[k] = prior
-            if cached is not None:
-                cached.parent.mkdir(parents=True, exist_ok=True)
-                np.savez_compressed(cached, depth=prior.depth.astype(np.float16), normal=prior.normal.astype(np.float16),
-                                    depth_confidence=prior.depth_confidence, normal_confidence=prior.normal_confidence)
-        if priors:
-            coverage = np.mean([p.depth_confidence.mean() for p in priors.values()])
-            CONSOLE.print(f"nerfvo: {backend} dense priors for {len(priors)} keyframes "
-                          f"({coverage:.0%} of pixels confident) in {time.perf_counter() - start:.1f} s")
-        self._priors = priors
-        return priors
+    def _check_omnidata(self) -> None:
+        if self.config.omnidata_depth_checkpoint is None:
+            raise DataError("the 'omnidata' prior needs --pipeline.datamanager.dataparser.omnidata-depth-checkpoint "
+                            "(Omnidata's DPT-Hybrid depth weights; nothing is downloaded)")
+        for path in (self.config.omnidata_depth_checkpoint, self.config.omnidata_normal_checkpoint):
+            if path is not None and not Path(path).is_file():
+                raise DataError(f"{path}: Omnidata checkpoint not found")
 
     def _omnidata(self):
         """Omnidata's networks from the configured checkpoints (cached by OmnidataPredictor), or a DataError."""
         from nerfvo_method.geometry.omnidata import OmnidataPredictor
 
-        if self.config.omnidata_depth_checkpoint is None:
-            raise DataError("the 'omnidata' prior needs --pipeline.datamanager.dataparser.omnidata-depth-checkpoint "
-                            "(Omnidata's DPT-Hybrid depth weights; nothing is downloaded)")
+        self._check_omnidata()
         try:
             return OmnidataPredictor(self.config.omnidata_depth_checkpoint, self.config.omnidata_normal_checkpoint)
         except (FileNotFoundError, ValueError) as err:
@@ -175,71 +147,64 @@ class NerfVODataParser(DataParser):
         extent = float(np.median(np.concatenate(depths))) if depths else None
         return poses, np.flatnonzero(valid), extent
 
-    def _tracked(self, stream: FrameStream):
-        from nerfvo_method.tracking_run import load_tracking, track_for_mapping
+    def _replay(self, stream: FrameStream):
+        from nerfvo_method.keyframe_files import read_keyframes
 
-        if self._tracking is None:
-            run_dir = self.config.run_dir
-            if run_dir is not None and (run_dir / "keyframes.txt").is_file():
-                self._tracking = load_tracking(run_dir, len(stream))
-            else:
-                if len(stream) < self.config.tracker.init_frames:
-                    raise DataError(f"{stream.root}: {len(stream)} frames, fewer than the tracker needs "
-                                    f"({self.config.tracker.init_frames})")
-                run_dir = run_dir or Path(".")
-                self._tracking = track_for_mapping(stream, self.config.tracker, run_dir, CONSOLE)
-                CONSOLE.print(
-                    f"nerfvo: tracked {len(stream)} frames at {self._tracking.fps:.1f} fps, "
-                    f"{len(self._tracking.keyframes)} keyframes; trajectory in {run_dir / 'trajectory_tracking.txt'}"
-                )
-        result = self._tracking
-        if len(result.keyframes) < 2:
-            raise DataError(f"{stream.root}: the tracker found {len(result.keyframes)} keyframes, too few to map")
-        extent = float(np.median(result.keyframe_median_depth))
-        return result.world_from_cam, result.keyframes, extent
-
-    @staticmethod
-    def _prior_in_nerf(prior, world_from_cam: np.ndarray, transform: SceneTransform) -> NerfPrior:
-        rotation = transform.rotation @ world_from_cam[:3, :3]
-        normal = prior.normal.reshape(-1, 3) @ rotation.T
-        h, w = prior.depth.shape
-        return NerfPrior(
-            depth=torch.from_numpy(prior.depth * transform.scale).float()[..., None],
-            depth_mask=torch.from_numpy(prior.depth_confidence)[..., None],
-            normal=torch.from_numpy(normal.reshape(h, w, 3)).float(),
-            normal_mask=torch.from_numpy(prior.normal_confidence)[..., None],
-        )
+        run_dir = self.config.run_dir
+        try:
+            keyframes = read_keyframes(run_dir)
+            transform = SceneTransform.load(run_dir / SCENE_TRANSFORM)
+        except (OSError, ValueError) as err:
+            raise DataError(f"{run_dir}: cannot replay the run ({err})") from None
+        if not keyframes:
+            raise DataError(f"{run_dir / 'keyframes.txt'}: no keyframes")
+        return keyframes, transform
 
     def _generate_dataparser_outputs(self, split: str = "train", **kwargs) -> DataparserOutputs:
         stream = self.config.open()
-        if self.config.pose_source == "ground-truth":
+        mode = self.mode()
+        metadata = {"frame_stream": stream, "mode": mode, "capacity": len(stream), "keyframes": None,
+                    "scene_transform": None}
+        transform = None
+        if mode == "ground-truth":
             poses, indices, extent = self._ground_truth(stream)
+            transform = SceneTransform.from_cameras(poses[indices], scene_extent=extent)
+            metadata.update(capacity=len(indices), world_from_cam=poses)
+            picked = indices if split == "train" else indices[:: self.config.eval_every]
+            nerf_from_cam = opencv_to_nerfstudio(transform.poses_to_nerf(poses[picked]))
+            positions = picked.tolist()
+        elif mode == "replay":
+            keyframes, transform = self._replay(stream)
+            metadata["keyframes"] = keyframes
+            picked = keyframes if split == "train" else keyframes[:: self.config.eval_every]
+            nerf_from_cam = opencv_to_nerfstudio(transform.poses_to_nerf(np.stack([k.world_from_cam for k in picked])))
+            positions = [k.frame_index for k in picked]
         else:
-            poses, indices, extent = self._tracked(stream)
-        transform = SceneTransform.from_cameras(poses[indices], scene_extent=extent)
-        priors = {}
-        if split == "train":
-            priors = self._dense_priors(stream, poses, indices)
-        else:
-            indices = indices[:: self.config.eval_every]
-        nerf_from_cam = opencv_to_nerfstudio(transform.poses_to_nerf(poses[indices]))
-        cameras = make_cameras(nerf_from_cam, stream.intrinsics)
-        transform_3x4 = torch.from_numpy(np.concatenate([transform.rotation, transform.translation[:, None]], 1))
-        return DataparserOutputs(
-            image_filenames=[stream.records[i].image_path for i in indices],
-            cameras=cameras,
+            if len(stream) < self.config.tracker.init_frames:
+                raise DataError(f"{stream.root}: {len(stream)} frames, fewer than the tracker needs "
+                                f"({self.config.tracker.init_frames})")
+            # One camera per frame: the store's capacity; the datamanager moves them as keyframes arrive.
+            nerf_from_cam = np.tile(np.eye(4), (len(stream), 1, 1))
+            positions = list(range(len(stream)))
+        metadata.update(scene_transform=transform, stream_indices=positions)
+        outputs = DataparserOutputs(
+            image_filenames=[stream.records[i].image_path for i in positions],
+            cameras=make_cameras(nerf_from_cam, stream.intrinsics),
             scene_box=SceneBox(aabb=torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])),
-            dataparser_transform=transform_3x4.float(),
-            dataparser_scale=transform.scale,
-            metadata={
-                "frame_stream": stream,
-                "stream_indices": indices.tolist(),
-                "scene_transform": transform,
-                "world_from_cam": poses,  # every frame's pose in the source world (OpenCV axes)
-                "dense_priors": [self._prior_in_nerf(priors[int(i)], poses[int(i)], transform) for i in indices]
-                if priors else None,
-            },
+            metadata=metadata,
         )
+        if transform is not None:
+            set_scene_transform(outputs, transform)
+        return outputs
+
+
+def set_scene_transform(outputs: DataparserOutputs, transform: SceneTransform) -> None:
+    """Records the tracker-world -> NeRF-world similarity in the outputs (nerfstudio saves it as
+    dataparser_transforms.json; nerfvo's own code reads metadata['scene_transform'])."""
+    outputs.metadata["scene_transform"] = transform
+    outputs.dataparser_transform = torch.from_numpy(
+        np.concatenate([transform.rotation, transform.translation[:, None]], 1)).float()
+    outputs.dataparser_scale = transform.scale
 
 
 def make_cameras(nerf_from_cam: np.ndarray, intr: Intrinsics) -> Cameras:

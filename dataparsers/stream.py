@@ -127,6 +127,10 @@ class FrameStream:
     def has_gt_poses(self) -> bool:
         return any(r.gt_world_from_cam is not None for r in self.records)
 
+    @property
+    def has_gt_depth(self) -> bool:
+        return any(r.depth_path is not None for r in self.records)
+
     def gt_poses(self) -> np.ndarray:
         """(N, 4, 4) ground-truth camera-to-world; NaN where a frame has none."""
         out = np.full((len(self), 4, 4), np.nan)

@@ -1,25 +1,256 @@
-"""The datamanager: serves rays from the sequence's frames (keyframes, once the tracker streams them)."""
+"""The datamanager: owns the keyframe store and serves rays from its active keyframes.
+
+In a new run it starts the front end (tracker and dense-geometry threads) and waits for the first keyframes, from
+which the scene transform is fixed; the store then grows while training goes on, and the window's pose updates move
+the cameras. Replaying a finished run (ns-viewer, ns-export, nerfvo-eval) or the ground-truth oracle fills the store
+at once."""
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
-from typing import Type
+from pathlib import Path
+from typing import Dict, Iterator, Optional, Tuple, Type
 
+import numpy as np
+import torch
+from nerfstudio.cameras.cameras import Cameras
+from nerfstudio.cameras.rays import RayBundle
 from nerfstudio.data.datamanagers.base_datamanager import VanillaDataManager, VanillaDataManagerConfig
+from nerfstudio.model_components.ray_generators import RayGenerator
+from nerfstudio.utils.rich_utils import CONSOLE
 
-from dataparsers.nerfstudio_dataparser import NerfVODataParserConfig
+from dataparsers.nerfstudio_dataparser import NerfVODataParserConfig, set_scene_transform
+from dataparsers.stream import DataError
+from nerfvo_method.conventions import opencv_to_nerfstudio
 from nerfvo_method.dataset import FrameStreamDataset
+from nerfvo_method.keyframe_store import Keyframe, KeyframeStore, StoreClosed
+from nerfvo_method.scene_transform import SCENE_TRANSFORM, SceneTransform
+
+LOGGER = logging.getLogger("nerfvo.datamanager")
 
 
 @dataclass
 class NerfVODataManagerConfig(VanillaDataManagerConfig):
-    """nerfstudio's single-process ray datamanager over a frame stream."""
+    """Rays from the keyframe store, which the tracker and the dense-geometry stage fill while training runs."""
 
     _target: Type = field(default_factory=lambda: NerfVODataManager)
     dataparser: NerfVODataParserConfig = field(default_factory=NerfVODataParserConfig)
+    min_keyframes: int = 3
+    """Keyframes that must have arrived before training starts (the scene is centred and scaled from them)."""
+    fps: Optional[float] = None
+    """Rate at which the tracker reads frames (a live camera's); None: as fast as it can."""
+    seed: int = 0
+    """Seed of the ray sampler."""
 
 
 class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
-    """A `VanillaDataManager` (ns-export checks for that class) whose images come from the frame stream."""
+    """A `VanillaDataManager` (ns-export checks for that class) whose rays come from the `KeyframeStore`."""
 
     config: NerfVODataManagerConfig
+    store: KeyframeStore
+    frontend = None
+    _reported = False
+
+    # ---- setup ---------------------------------------------------------------------------------------------------
+
+    def setup_train(self) -> None:
+        outputs = self.train_dataparser_outputs
+        meta = outputs.metadata
+        stream = meta["frame_stream"]
+        self.store = KeyframeStore(meta["capacity"], stream.intrinsics.height, stream.intrinsics.width)
+        self._generator = torch.Generator().manual_seed(self.config.seed)
+        self._version = -1
+        self._nerf_rotation = torch.zeros((meta["capacity"], 3, 3))
+        self._trainable = torch.zeros(meta["capacity"], dtype=torch.bool)
+        self.train_ray_generator = RayGenerator(self.train_dataset.cameras.to(self.device))
+        mode = meta["mode"]
+        if mode == "replay":
+            for keyframe in meta["keyframes"]:
+                self.store.insert(keyframe, in_window=False)
+            self.store.finish()
+        elif mode == "ground-truth":
+            self._fill_from_ground_truth()
+        elif self.test_mode == "val":
+            self._start_frontend()
+        else:
+            raise DataError(f"{self.dataparser.config.run_dir}: no keyframes to load (the run never got any)")
+        self._sync()
+
+    def setup_eval(self) -> None:
+        self.eval_ray_generator = self.train_ray_generator
+        self.fixed_indices_eval_dataloader = _StoreImages(self, every=self.dataparser.config.eval_every)
+        self.eval_dataloader = self.fixed_indices_eval_dataloader
+
+    def _fill_from_ground_truth(self) -> None:
+        """Every frame with a ground-truth pose is a keyframe; the prior comes from the dense stage."""
+        from tracker.events import KeyframeEvent
+
+        meta = self.train_dataparser_outputs.metadata
+        stream = meta["frame_stream"]
+        stage = self.dataparser.make_dense_stage(stream)
+        poses = meta["world_from_cam"]
+        intrinsics = stream.intrinsics.as_array()
+        none = np.zeros((0, 2)), np.zeros(0)
+        for k in meta["stream_indices"]:
+            stage.add(KeyframeEvent(k, stream.timestamps[k], stream.image(k), intrinsics, *none,
+                                    np.array([k]), poses[k][None]))
+        for k in stage.ready(final=True):
+            event = stage.events[k]
+            self.store.insert(Keyframe(k, event.timestamp, event.image, intrinsics, poses[k], *none, stage.prior(k)),
+                              in_window=False)
+        self.store.finish()
+
+    def _start_frontend(self) -> None:
+        from nerfvo_method.frontend import Frontend, median_patch_depth
+
+        parser = self.dataparser.config
+        meta = self.train_dataparser_outputs.metadata
+        stream = meta["frame_stream"]
+        run_dir = Path(parser.run_dir) if parser.run_dir is not None else Path(".")
+        run_dir.mkdir(parents=True, exist_ok=True)
+        self.frontend = Frontend(stream, parser.tracker, self.dataparser.make_dense_stage(stream), self.store,
+                                 run_dir, fps=self.config.fps)
+        self.frontend.start()
+        CONSOLE.print(f"nerfvo: tracking {len(stream)} frames; training starts after {self.config.min_keyframes} "
+                      "keyframes")
+        try:
+            self.store.wait_for(self.config.min_keyframes)
+        except StoreClosed:
+            self.frontend.join(5)
+            raise DataError(str(self.frontend.error)) from None
+        if self.store.count == 0:
+            self.frontend.join(5)
+            raise DataError(f"{stream.root}: the tracker found no keyframes to map")
+        poses, _, _ = self.store.poses()
+        transform = SceneTransform.from_cameras(poses, scene_extent=median_patch_depth(self.store.keyframes))
+        transform.save(run_dir / SCENE_TRANSFORM)
+        for outputs in (self.train_dataparser_outputs, self.eval_dataset._dataparser_outputs):
+            set_scene_transform(outputs, transform)
+        CONSOLE.print(f"nerfvo: {self.store.count} keyframes in; training starts (the tracker goes on)")
+
+    # ---- the store's state as nerfstudio cameras -----------------------------------------------------------------
+
+    @property
+    def scene_transform(self) -> SceneTransform:
+        return self.train_dataparser_outputs.metadata["scene_transform"]
+
+    def _sync(self) -> None:
+        """Moves the cameras of keyframes whose poses changed (and those newly inserted)."""
+        poses, in_window, version = self.store.poses()
+        if version == self._version:
+            return
+        self._version = version
+        k = len(poses)
+        if k == 0:
+            return
+        transform = self.scene_transform
+        nerf = torch.from_numpy(opencv_to_nerfstudio(transform.poses_to_nerf(poses))[:, :3, :4]).float()
+        for cameras in {id(c): c for c in (self.train_ray_generator.cameras, self.train_dataset.cameras)}.values():
+            if len(cameras) >= k:
+                cameras.camera_to_worlds[:k] = nerf.to(cameras.camera_to_worlds.device)
+        self._nerf_rotation[:k] = torch.from_numpy(transform.rotation @ poses[:, :3, :3]).float()
+        self._trainable[:] = False
+        self._trainable[:k] = torch.from_numpy(~in_window)
+        self._trainable[0] = False  # the gauge
+
+    def trainable_cameras(self) -> torch.Tensor:
+        """(capacity,) bool: keyframes whose pose the NeRF refines (active and out of the tracker's window)."""
+        self._sync()
+        return self._trainable.clone()
+
+    def keyframe_cameras(self) -> Cameras:
+        """The active keyframes' cameras (the tracker's poses in the NeRF's world)."""
+        self._sync()
+        return self.train_ray_generator.cameras[: self.store.count]
+
+    # ---- rays ----------------------------------------------------------------------------------------------------
+
+    def _rays(self, num_rays: int, slots: Optional[torch.Tensor] = None) -> Tuple[RayBundle, Dict]:
+        if self.frontend is not None:
+            self.frontend.raise_if_failed()
+        self._sync()
+        sample = self.store.sample(num_rays, self._generator, slots)
+        indices = torch.stack([sample.slot, sample.y, sample.x], -1)
+        batch = {"image": sample.rgb, "indices": indices}
+        if self.dataparser.backend() != "none":
+            normal = (self._nerf_rotation[sample.slot] @ sample.normal_cam[..., None])[..., 0]
+            batch.update(prior_depth=(sample.depth * self.scene_transform.scale)[:, None],
+                         prior_depth_mask=sample.depth_mask[:, None], prior_normal=normal,
+                         prior_normal_mask=sample.normal_mask[:, None])
+        ray_bundle = self.train_ray_generator(indices.to(self.device))
+        return ray_bundle, batch
+
+    def next_train(self, step: int) -> Tuple[RayBundle, Dict]:
+        self.train_count += 1
+        return self._rays(self.config.train_num_rays_per_batch)
+
+    def eval_slots(self) -> torch.Tensor:
+        """Every eval_every-th active keyframe (a SLAM sequence has no held-out views)."""
+        return torch.arange(0, self.store.count, self.dataparser.config.eval_every)
+
+    def next_eval(self, step: int) -> Tuple[RayBundle, Dict]:
+        self.eval_count += 1
+        return self._rays(self.config.eval_num_rays_per_batch, self.eval_slots())
+
+    def next_eval_image(self, step: int) -> Tuple[Cameras, Dict]:
+        slots = self.eval_slots()
+        slot = int(slots[torch.randint(len(slots), (1,), generator=self._generator)])
+        return self.fixed_indices_eval_dataloader.item(slot)
+
+    # ---- poses of every frame ------------------------------------------------------------------------------------
+
+    def tracked_every_frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """(N,) timestamps and (N, 4, 4) camera-to-world (tracker's world, OpenCV axes) of every frame tracked so far
+        (the ground-truth poses in the oracle mode)."""
+        meta = self.train_dataparser_outputs.metadata
+        stream = meta["frame_stream"]
+        if meta["mode"] == "ground-truth":
+            return stream.timestamps, meta["world_from_cam"]
+        if self.frontend is not None:
+            trajectory = self.frontend.trajectory()
+            if trajectory is not None:
+                return trajectory.timestamps, trajectory.world_from_cam
+        from tracker.trajectory_io import read_tum
+
+        return read_tum(Path(self.dataparser.config.run_dir) / "trajectory_tracking.txt")
+
+    def keyframe_positions(self) -> np.ndarray:
+        """(K,) stream positions of the active keyframes, in slot order."""
+        return self.store.frame_index[: self.store.count].copy()
+
+    def finish(self, timeout: Optional[float] = None) -> None:
+        """Waits for the front end to finish the stream (raising its error, if any)."""
+        if self.frontend is not None:
+            self.frontend.done.wait(timeout)
+            self.frontend.raise_if_failed()
+            if self.frontend.done.is_set() and not self._reported:
+                self._reported = True
+                status = self.frontend.status()
+                CONSOLE.print(f"nerfvo: tracked {status.frames} frames at {status.fps:.1f} fps, {self.store.count} "
+                              f"keyframes; trajectory in {self.frontend.run_dir / 'trajectory_tracking.txt'}")
+
+    def shutdown(self) -> None:
+        """Stops the front end's threads (Ctrl-C or an error elsewhere)."""
+        if self.frontend is not None:
+            self.frontend.stop()
+            self.frontend.join(10)
+
+
+class _StoreImages:
+    """Whole keyframe images for evaluation, as nerfstudio's eval dataloaders yield them: (camera, batch)."""
+
+    def __init__(self, datamanager: NerfVODataManager, every: int):
+        self.datamanager, self.every = datamanager, every
+
+    def item(self, slot: int) -> Tuple[Cameras, Dict]:
+        camera = self.datamanager.keyframe_cameras()[slot : slot + 1]
+        camera.metadata = {"cam_idx": slot}
+        return camera, {"image": self.datamanager.store.image(slot), "image_idx": slot}
+
+    def __len__(self) -> int:
+        return len(self.datamanager.eval_slots())
+
+    def __iter__(self) -> Iterator[Tuple[Cameras, Dict]]:
+        for slot in self.datamanager.eval_slots().tolist():
+            yield self.item(slot)

@@ -8,7 +8,8 @@ from nerfstudio.data.datasets.base_dataset import InputDataset
 
 
 class FrameStreamDataset(InputDataset):
-    """Reads image i through the frame stream the dataparser put in its metadata, not through PIL."""
+    """Reads image i through the frame stream the dataparser put in its metadata, not through PIL. (Training rays
+    come from the keyframe store; this dataset serves nerfstudio's viewer and exporters.)"""
 
     def get_numpy_image(self, image_idx: int) -> npt.NDArray[np.uint8]:
         stream = self._dataparser_outputs.metadata["frame_stream"]
@@ -20,17 +21,3 @@ class FrameStreamDataset(InputDataset):
             h, w = image.shape[:2]
             image = cv2.resize(image, (int(w * self.scale_factor), int(h * self.scale_factor)), cv2.INTER_AREA)
         return image
-
-    def get_metadata(self, data: dict) -> dict:
-        """The keyframe's dense prior, sampled per ray with the image: depth (H, W, 1) in NeRF units, its mask,
-        world-frame normals (H, W, 3) and their mask."""
-        priors = self._dataparser_outputs.metadata.get("dense_priors")
-        if not priors or self.scale_factor != 1.0:
-            return {}
-        prior = priors[data["image_idx"]]
-        return {
-            "prior_depth": prior.depth,
-            "prior_depth_mask": prior.depth_mask,
-            "prior_normal": prior.normal,
-            "prior_normal_mask": prior.normal_mask,
-        }

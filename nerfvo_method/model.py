@@ -41,13 +41,6 @@ class NerfVOModelConfig(NerfactoModelConfig):
     outputs and gradients; the hash grids fall back to nerfstudio's code when the extension cannot build)."""
 
 
-def _zero_gauge_gradient(grad):
-    """The gradient of the pose corrections with the first keyframe's row zeroed (the gauge)."""
-    grad = grad.clone()
-    grad[0] = 0
-    return grad
-
-
 def unshade_normals(shaded):
     """nerfstudio's NormalsShader maps unit normals n in [-1, 1] to (n + 1) / 2; this is its exact inverse."""
     return 2.0 * shaded - 1.0
@@ -57,6 +50,12 @@ class NerfVOModel(NerfactoModel):
     """nerfacto, built with `NerfVOField` and an LPIPS that never downloads, with NeRF-VO's extra losses."""
 
     config: NerfVOModelConfig
+
+    def __init__(self, config: NerfVOModelConfig, scene_box, num_train_data: int, **kwargs):
+        # The appearance embedding and the camera optimizer have one row per keyframe slot: the store's capacity,
+        # which a replayed run (fewer cameras than slots) must match to load its checkpoint.
+        metadata = kwargs.get("metadata") or {}
+        super().__init__(config, scene_box, int(metadata.get("capacity", num_train_data)), **kwargs)
 
     def populate_modules(self):
         # nerfacto builds its field, hash grids and LPIPS by name inside populate_modules; swap in ours for that call
@@ -72,13 +71,25 @@ class NerfVOModel(NerfactoModel):
             super().populate_modules()
         # The normal loss trains the density through its gradient (second order), not only through the weights.
         self.field.differentiable_normals = self.config.normal_loss_mult > 0 and self.config.predict_normals
-        # Joint pose optimisation: one SE(3) correction per keyframe; the first keyframe is the gauge. (nerfstudio's
+        # Joint pose optimisation: one SE(3) correction per keyframe slot. Only keyframes out of the tracker's window
+        # are refined (those inside take the tracker's updates) and never the first, the gauge. (nerfstudio's
         # `non_trainable_camera_indices` index the batch of requested cameras, not the cameras: with it, the first
-        # ray of every batch, and any single camera asked for alone, got the identity. Instead the first keyframe's
-        # correction never receives a gradient, so it stays the zero it starts at.)
+        # ray of every batch, and any single camera asked for alone, got the identity. Instead a frozen slot's
+        # correction never receives a gradient, so it stays what it was; Adam moves no row whose gradients are 0.)
+        self.register_buffer("trainable_cameras", torch.ones(self.num_train_data, dtype=torch.bool), persistent=False)
+        self.trainable_cameras[0] = False
         adjustment = getattr(self.camera_optimizer, "pose_adjustment", None)
         if adjustment is not None:
-            adjustment.register_hook(_zero_gauge_gradient)
+            adjustment.register_hook(self._mask_pose_gradient)
+
+    def _mask_pose_gradient(self, grad):
+        """The gradient of the pose corrections with the frozen slots' rows zeroed."""
+        return grad * self.trainable_cameras[:, None].to(grad.dtype)
+
+    def set_trainable_cameras(self, trainable: torch.Tensor) -> None:
+        """(num_train_data,) bool: the slots whose pose correction trains (the first never does)."""
+        self.trainable_cameras.copy_(trainable.to(self.trainable_cameras.device))
+        self.trainable_cameras[0] = False
 
     def get_outputs(self, ray_bundle: RayBundle):
         outputs = super().get_outputs(ray_bundle)

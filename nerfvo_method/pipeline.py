@@ -34,36 +34,48 @@ class NerfVOPipeline(VanillaPipeline):
         allow_nerfstudio_checkpoints()
         super().__init__(config, *args, **kwargs)
 
+    def get_train_loss_dict(self, step: int):
+        # The tracker's window moves on between iterations: only keyframes that left it are refined.
+        self.model.set_trainable_cameras(self.datamanager.trainable_cameras())
+        return super().get_train_loss_dict(step)
+
     def refined_world_from_cam(self) -> np.ndarray:
-        """(K, 4, 4) the keyframes' camera-to-world after the joint pose optimisation, in the tracker's world and
-        OpenCV axes (the inverse of the dataparser's conversion)."""
-        outputs = self.datamanager.train_dataparser_outputs
-        cameras = self.datamanager.train_dataset.cameras
+        """(K, 4, 4) the active keyframes' camera-to-world after the joint pose optimisation, in the tracker's world
+        and OpenCV axes (the inverse of the dataparser's conversion), in slot order."""
+        cameras = self.datamanager.keyframe_cameras()
         optimizer = self.model.camera_optimizer
         poses = []
         with torch.no_grad():
             for i in range(len(cameras)):
                 camera = cameras[i : i + 1]
                 camera.metadata = {"cam_idx": i}
-                c2w = optimizer.apply_to_camera(camera).cpu().numpy()[0]
+                c2w = optimizer.apply_to_camera(camera.to(self.device)).cpu().numpy()[0]
                 poses.append(np.vstack([c2w, [0, 0, 0, 1]]))
-        transform = outputs.metadata["scene_transform"]
+        transform = self.datamanager.scene_transform
         return transform.poses_from_nerf(nerfstudio_to_opencv(np.stack(poses)))
 
-    def refined_every_frame(self) -> np.ndarray:
-        """(N, 4, 4) every frame's camera-to-world in the tracker's world: the refined keyframe poses, and each other
-        frame placed on its nearest keyframe by its tracked relative pose (NaN where the source poses have gaps)."""
+    def refined_every_frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """(N,) timestamps and (N, 4, 4) camera-to-world in the tracker's world of every frame tracked so far: the
+        refined keyframe poses, and each other frame placed on its nearest keyframe by its tracked relative pose
+        (NaN where the source poses have gaps)."""
         from nerfvo_method.trajectory import place_frames
 
-        metadata = self.datamanager.train_dataparser_outputs.metadata
-        keyframes = np.asarray(metadata["stream_indices"], np.int64)
-        return place_frames(np.asarray(metadata["world_from_cam"]), keyframes, self.refined_world_from_cam())
+        timestamps, tracked = self.datamanager.tracked_every_frame()
+        keyframes = self.datamanager.keyframe_positions()
+        refined = self.refined_world_from_cam()
+        inside = keyframes < len(tracked)
+        return timestamps, place_frames(tracked, keyframes[inside], refined[inside])
 
-    def write_refined_trajectory(self, path: Path) -> None:
-        """TUM file of `refined_every_frame` (timestamps as the dataset's)."""
+    def write_refined_trajectory(self, run_dir: Path) -> None:
+        """`trajectory_refined.txt` (TUM, every frame tracked so far) and `keyframes_refined.txt` (the keyframe
+        table at the refined poses) in the run directory."""
+        from nerfvo_method.keyframe_files import write_pose_table
         from tracker.trajectory_io import write_tum
 
-        stream = self.datamanager.train_dataparser_outputs.metadata["frame_stream"]
-        placed = self.refined_every_frame()
+        timestamps, placed = self.refined_every_frame()
         valid = np.all(np.isfinite(placed.reshape(len(placed), -1)), axis=1)  # ground truth may have gaps
-        write_tum(path, stream.timestamps[valid], placed[valid])
+        write_tum(run_dir / "trajectory_refined.txt", timestamps[valid], placed[valid])
+        store = self.datamanager.store
+        k = store.count
+        write_pose_table(run_dir / "keyframes_refined.txt", store.frame_index[:k], store.timestamps[:k],
+                         self.refined_world_from_cam())

@@ -8,6 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
+SCENE_TRANSFORM = "scene_transform.json"
+"""The run directory's file of the transform (written when mapping fixes it from the first keyframes)."""
+
 
 @dataclass(frozen=True)
 class SceneTransform:

@@ -55,13 +55,40 @@ class NerfVOTrainer(Trainer):
     _mapping_start: Optional[float] = None
 
     def train(self) -> None:
+        """nerfstudio's training loop while the front end streams keyframes in. A front-end failure stops the run
+        with its error and Ctrl-C stops it cleanly, each after saving a checkpoint and the trajectories so far."""
+        from nerfvo_method.frontend import FrontendError
+        from nerfvo_method.keyframe_store import StoreClosed
+
         self._mapping_start = time.perf_counter()
-        super().train()
+        datamanager = self.pipeline.datamanager
+        try:
+            super().train()
+        except (FrontendError, StoreClosed) as err:
+            datamanager.shutdown()
+            self.save_checkpoint(self.step)
+            raise SystemExit(f"nerfvo: {err}") from None
+        except KeyboardInterrupt:
+            CONSOLE.print(f"nerfvo: interrupted at step {self.step}; saving the checkpoint and the trajectories so far")
+            datamanager.shutdown()
+            self.save_checkpoint(self.step)
+            raise SystemExit(130) from None
+        finally:
+            datamanager.shutdown()
+
+    def _after_train(self) -> None:
+        # Mapping may finish its iterations before the tracker reaches the last frame: the final checkpoint and
+        # trajectories wait for it (the late keyframes get the tracker's poses).
+        frontend = self.pipeline.datamanager.frontend
+        if frontend is not None and not frontend.done.is_set():
+            CONSOLE.print("nerfvo: mapping iterations done; waiting for the tracker to finish the sequence")
+        self.pipeline.datamanager.finish()
+        super()._after_train()
 
     def save_checkpoint(self, step: int) -> None:
         super().save_checkpoint(step)
         # The refined poses go beside the checkpoint, in the tracker's world, with the mapping's running figures.
-        self.pipeline.write_refined_trajectory(self.base_dir / "trajectory_refined.txt")
+        self.pipeline.write_refined_trajectory(self.base_dir)
         self._write_runtime(step)
 
     def _write_runtime(self, step: int) -> None:
@@ -73,6 +100,7 @@ class NerfVOTrainer(Trainer):
             "mapping_iterations_per_second": iterations / seconds if seconds > 0 else float("nan"),
             "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
             "device": str(self.device),
+            "keyframes": self.pipeline.datamanager.store.count,
         }
         if torch.cuda.is_available() and str(self.device).startswith("cuda"):
             runtime["peak_gpu_memory_mib"] = torch.cuda.max_memory_allocated() / 2**20

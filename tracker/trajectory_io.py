@@ -33,6 +33,21 @@ def write_tum(path: Path, timestamps: np.ndarray, world_from_cam: np.ndarray,
     tmp.replace(path)
 
 
+def read_tum(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) timestamps and (N, 4, 4) camera-to-world of a TUM file ('#' lines skipped)."""
+    from scipy.spatial.transform import Rotation
+
+    rows = np.loadtxt(path, comments="#", ndmin=2)
+    if rows.size == 0:
+        return np.zeros(0), np.zeros((0, 4, 4))
+    if rows.shape[1] != 8:
+        raise ValueError(f"{path}: expected 8 columns (timestamp tx ty tz qx qy qz qw), got {rows.shape[1]}")
+    poses = np.tile(np.eye(4), (len(rows), 1, 1))
+    poses[:, :3, :3] = Rotation.from_quat(rows[:, 4:8]).as_matrix()
+    poses[:, :3, 3] = rows[:, 1:4]
+    return rows[:, 0], poses
+
+
 def ate_rmse(estimate_world_from_cam: np.ndarray, gt_world_from_cam: np.ndarray, timestamps: np.ndarray,
              correct_scale: bool = True) -> float:
     """ATE RMSE (metres) after Umeyama Sim(3) alignment (SE(3) without scale correction), as `evo_ape -as`.

@@ -52,19 +52,22 @@ def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None
     say = console.print if console is not None else print
     output_dir.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    config, pipeline, _, step = eval_setup(config_path, test_mode="inference")
+    config, pipeline, _, step = eval_setup(config_path, test_mode="test")
     pipeline.eval()
     run_dir = Path(config_path).parent
-    metadata = pipeline.datamanager.train_dataparser_outputs.metadata
-    stream = metadata["frame_stream"]
-    keyframes = np.asarray(metadata["stream_indices"], np.int64)
-    transform = metadata["scene_transform"]
+    datamanager = pipeline.datamanager
+    stream = datamanager.train_dataparser_outputs.metadata["frame_stream"]
+    keyframes = datamanager.keyframe_positions()
+    transform = datamanager.scene_transform
     if not stream.has_gt_poses:
         raise SystemExit(f"nerfvo-eval: {stream.root} has no ground-truth poses to evaluate against")
     gt = stream.gt_poses()
-    tracked = np.asarray(metadata["world_from_cam"])
+    _, tracked = datamanager.tracked_every_frame()
+    if len(tracked) != len(stream):
+        raise SystemExit(f"nerfvo-eval: {run_dir / 'trajectory_tracking.txt'} has {len(tracked)} poses for "
+                         f"{len(stream)} frames (an interrupted run?)")
     refined_keyframes = pipeline.refined_world_from_cam()
-    refined = pipeline.refined_every_frame()
+    _, refined = pipeline.refined_every_frame()
 
     # ---- trajectory -----------------------------------------------------------------------------------------
     scores: dict[str, ATE] = {

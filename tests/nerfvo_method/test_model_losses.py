@@ -39,17 +39,24 @@ def test_depth_and_normal_losses_are_computed_from_the_priors(tiny_sequence, tmp
         assert torch.isfinite(losses["normal_loss"]) and losses["normal_loss"] > 0
     sum(losses.values()).backward()
     if prior == "mvs":
-        assert list((tmp_path / "keyframe_priors").glob("*.npz"))
+        assert list((tmp_path / "keyframes").glob("*.npz"))
 
 
 def test_ground_truth_prior_depth_is_the_scaled_dataset_depth(tiny_sequence, tmp_path):
     pipeline = _pipeline(tiny_sequence, tmp_path, pose_source="ground-truth", dense_prior="ground-truth")
-    outputs = pipeline.datamanager.train_dataparser_outputs
-    prior = outputs.metadata["dense_priors"][3]
+    datamanager = pipeline.datamanager
+    outputs = datamanager.train_dataparser_outputs
     stream = outputs.metadata["frame_stream"]
-    gt = torch.from_numpy(stream.gt_depth(outputs.metadata["stream_indices"][3]))
-    scale = outputs.dataparser_scale
-    assert torch.allclose(prior.depth[..., 0], gt * scale, atol=1e-5)
+    store = datamanager.store
+    assert store.count == len(stream)
+    slot = store.slot_of(3)
+    gt = torch.from_numpy(stream.gt_depth(3))
+    assert torch.allclose(store.depth[slot], gt, atol=1e-5)  # metric poses: the metric depth, unaligned
+    # the rays carry it in NeRF units
+    _, batch = datamanager.next_train(0)
+    slots, y, x = batch["indices"].T
+    expected = store.depth[slots, y, x] * outputs.dataparser_scale
+    assert torch.allclose(batch["prior_depth"][:, 0], expected, atol=1e-6)
 
 
 def test_first_keyframe_is_the_gauge_of_the_pose_correction(tiny_sequence, tmp_path):
@@ -69,7 +76,7 @@ def test_first_keyframe_is_the_gauge_of_the_pose_correction(tiny_sequence, tmp_p
     assert not torch.allclose(optimizer(torch.tensor([2]))[0], torch.eye(4)[:3, :4])
     refined = pipeline.refined_world_from_cam()
     cameras = pipeline.datamanager.train_dataparser_outputs.metadata["world_from_cam"]
-    keyframes = pipeline.datamanager.train_dataparser_outputs.metadata["stream_indices"]
+    keyframes = pipeline.datamanager.keyframe_positions()
     assert np.allclose(refined[0], cameras[keyframes[0]], atol=1e-5)  # the gauge keeps its tracker pose
     assert not np.allclose(refined[2], cameras[keyframes[2]], atol=1e-3)  # the others carry their corrections
 

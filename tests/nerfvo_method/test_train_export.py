@@ -39,7 +39,9 @@ def test_train_tracks_then_writes_a_checkpoint(trained_run, tiny_sequence):
     # Every frame's refined pose, back in the tracker's world: the gauge keyframe keeps the tracker's pose.
     refined = np.loadtxt(run / "trajectory_refined.txt", ndmin=2)
     assert np.allclose(refined[:, 0], rows[:, 0])
-    first = int(keyframes[0, 0])
+    assert np.array_equal(keyframes[:, 0], np.arange(len(keyframes)))  # slots, in arrival (stream) order
+    assert np.all(np.diff(keyframes[:, 1]) > 0)
+    first = int(keyframes[0, 1])
     assert np.allclose(refined[first, 1:4], rows[first, 1:4], atol=1e-4)
     assert np.allclose(np.abs(refined[first, 4:] @ rows[first, 4:]), 1.0, atol=1e-5)
     config = yaml.load((run / "config.yml").read_text(), Loader=yaml.Loader)

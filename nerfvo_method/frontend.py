@@ -1,0 +1,217 @@
+"""The front end of mapping: the tracker and the dense-geometry stage, each in its own thread, feeding the store.
+
+    frames --(tracker thread: Tracker(t, image))--> bounded queue of events --(dense thread: DenseStage)--> store
+
+The tracker thread reads frames as fast as it can (or at a sensor rate) and keeps `trajectory_tracking.txt` in the
+run directory up to date; the dense thread computes each keyframe's prior, inserts it in the `KeyframeStore`, writes
+it to the run directory and passes the window's pose updates on. A thread that fails records its error, closes the
+store (so a waiting trainer wakes up and raises it) and stops the other."""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from nerfvo_method.geometry.stage import DenseStage
+from nerfvo_method.keyframe_files import KeyframeWriter
+from nerfvo_method.keyframe_store import Keyframe, KeyframeStore
+from tracker.config import TrackerConfig
+from tracker.events import KeyframeEvent, TrackingLost
+from tracker.tracker import Tracker, Trajectory
+from tracker.trajectory_io import write_tum
+
+LOGGER = logging.getLogger("nerfvo.frontend")
+SAVE_EVERY = 50
+"""Frames between rewrites of the tracking trajectory so far."""
+_END = object()
+
+
+class FrontendError(RuntimeError):
+    """A front-end thread failed; the message names the frame or file and the problem."""
+
+
+@dataclass(frozen=True)
+class TrackingStatus:
+    frames: int
+    """Frames tracked so far"""
+    total: int
+    """Frames in the stream"""
+    fps: float
+    done: bool
+
+
+class Frontend:
+    """Owns the two threads; the store stays the datamanager's."""
+
+    def __init__(self, stream, tracker_config: TrackerConfig, stage: DenseStage, store: KeyframeStore,
+                 run_dir: Path, fps: Optional[float] = None, queue_size: int = 8):
+        self.stream, self.tracker_config, self.stage, self.store = stream, tracker_config, stage, store
+        self.run_dir = Path(run_dir)
+        self.fps = fps
+        self.writer = KeyframeWriter(self.run_dir)
+        self._events: queue.Queue = queue.Queue(maxsize=queue_size)
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._trajectory: Optional[Trajectory] = None
+        self._frames = 0
+        self._start = 0.0
+        self._seconds = float("nan")
+        self.error: Optional[BaseException] = None
+        self.tracking_done = threading.Event()
+        self.done = threading.Event()
+        self._threads = [threading.Thread(target=self._guard, args=(self._track,), name="nerfvo-tracker", daemon=True),
+                         threading.Thread(target=self._guard, args=(self._densify,), name="nerfvo-dense", daemon=True)]
+
+    # ---- control -------------------------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        self._start = time.perf_counter()
+        for thread in self._threads:
+            thread.start()
+
+    def stop(self) -> None:
+        """Asks both threads to stop after the frame / keyframe in hand."""
+        self._stop.set()
+
+    def join(self, timeout: Optional[float] = None) -> None:
+        for thread in self._threads:
+            thread.join(timeout)
+
+    def raise_if_failed(self) -> None:
+        if self.error is not None:
+            raise FrontendError(str(self.error)) from self.error
+
+    def trajectory(self) -> Optional[Trajectory]:
+        """The tracker's latest estimate of every frame tracked so far."""
+        with self._lock:
+            return self._trajectory
+
+    def status(self) -> TrackingStatus:
+        with self._lock:
+            frames = self._frames
+            seconds = self._seconds if self.tracking_done.is_set() else time.perf_counter() - self._start
+        return TrackingStatus(frames, len(self.stream), frames / seconds if seconds > 0 else 0.0,
+                              self.tracking_done.is_set())
+
+    # ---- threads -------------------------------------------------------------------------------------------------
+
+    def _guard(self, body) -> None:
+        try:
+            body()
+        except BaseException as err:  # noqa: BLE001 - every failure must reach the trainer
+            LOGGER.error("%s failed: %s", threading.current_thread().name, err)
+            if self.error is None:
+                self.error = err
+            self._stop.set()
+            self.store.fail(err)
+            self.tracking_done.set()
+            self.done.set()
+
+    def _put(self, item) -> None:
+        while not self._stop.is_set():
+            try:
+                self._events.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    def _publish(self, tracker: Tracker, frames: int) -> None:
+        trajectory = tracker.trajectory()
+        with self._lock:
+            self._trajectory, self._frames = trajectory, frames
+        write_tum(self.run_dir / "trajectory_tracking.txt", trajectory.timestamps, trajectory.world_from_cam,
+                  trajectory.lost)
+
+    def _track(self) -> None:
+        from dataparsers.stream import DataError
+
+        stream = self.stream
+        tracker = Tracker(self.tracker_config, stream.intrinsics.as_array())
+        try:
+            for i, record in enumerate(stream.records):
+                if self._stop.is_set():
+                    LOGGER.warning("tracking stopped at frame %d of %d", i, len(stream))
+                    break
+                if self.fps:
+                    delay = self._start + i / self.fps - time.perf_counter()
+                    if delay > 0:
+                        time.sleep(delay)
+                try:
+                    image = stream.image(i)
+                except DataError as err:
+                    raise DataError(f"{err} (the poses before it are in "
+                                    f"{self.run_dir / 'trajectory_tracking.txt'})") from None
+                for event in tracker(record.timestamp, image):
+                    self._put(event)
+                with self._lock:
+                    self._frames = i + 1
+                if (i + 1) % SAVE_EVERY == 0:
+                    self._publish(tracker, i + 1)
+        except BaseException:
+            if len(tracker.timestamps):
+                self._publish(tracker, len(tracker.timestamps))  # keep what was tracked
+            raise
+        trajectory, last = tracker.terminate()
+        for event in last:
+            self._put(event)
+        with self._lock:
+            self._seconds = time.perf_counter() - self._start
+        self._publish(tracker, len(trajectory.timestamps))
+        summary = {"tracking_frames": len(trajectory.timestamps), "tracking_seconds": self._seconds,
+                   "tracking_fps": len(trajectory.timestamps) / self._seconds if self._seconds > 0 else 0.0,
+                   "keyframes": int(trajectory.keyframe.sum())}
+        (self.run_dir / "runtime_tracking.json").write_text(json.dumps(summary, indent=2) + "\n")
+        self.tracking_done.set()
+        self._put(_END)
+
+    def _densify(self) -> None:
+        while True:
+            try:
+                item = self._events.get(timeout=0.1)
+            except queue.Empty:
+                if self._stop.is_set():
+                    return
+                continue
+            final = item is _END
+            if isinstance(item, KeyframeEvent):
+                self.stage.add(item)
+                if self.store.update_window(item.window_frame_indices, item.window_world_from_cam):
+                    self._write_poses()
+            elif isinstance(item, TrackingLost):
+                LOGGER.warning("frame %d: tracking lost (%s)", item.frame_index, item.reason)
+            for k in self.stage.ready(final=final):
+                if self._stop.is_set():
+                    return
+                self._insert(k)
+            if final:
+                self.store.finish()
+                self._write_poses()
+                self.done.set()
+                return
+
+    def _insert(self, k: int) -> None:
+        event = self.stage.events[k]
+        keyframe = Keyframe(k, event.timestamp, event.image, event.intrinsics, self.stage.poses[k], event.patch_uv,
+                            event.patch_depth, self.stage.prior(k))
+        self.writer.write(keyframe)
+        self.store.insert(keyframe)
+        self._write_poses()
+
+    def _write_poses(self) -> None:
+        poses, _, _ = self.store.poses()
+        k = len(poses)
+        self.writer.write_poses(self.store.frame_index[:k], self.store.timestamps[:k], poses)
+
+
+def median_patch_depth(keyframes: list[Keyframe]) -> float:
+    """The scene's extent for the scene transform: the median patch depth over the given keyframes."""
+    depths = np.concatenate([k.patch_depth[np.isfinite(k.patch_depth) & (k.patch_depth > 0)] for k in keyframes])
+    return float(np.median(depths)) if len(depths) else 1.0

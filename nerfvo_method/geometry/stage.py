@@ -1,0 +1,97 @@
+"""The dense-geometry stage over a stream of keyframe events: which keyframes are ready, with which neighbours.
+
+Multi-view stereo matches a keyframe against the keyframes nearest to it in time, so a keyframe waits until
+`lookahead` newer keyframes have arrived (or the stream has ended); the other backends need nothing but the keyframe
+itself. Poses are the tracker's latest for every keyframe (the window's updates overwrite them)."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Callable, Optional
+
+import numpy as np
+
+from nerfvo_method.geometry.priors import Backend, DensePrior, KeyframeView, dense_prior
+from tracker.events import KeyframeEvent
+
+LOGGER = logging.getLogger("nerfvo.geometry")
+
+
+@dataclass
+class DenseStageConfig:
+    backend: Backend = "mvs"
+    alignment: Optional[str] = None
+    """None: the backend's default"""
+    neighbours: int = 4
+    """Keyframes nearest in time that multi-view stereo matches against."""
+
+
+class DenseStage:
+    """Collects keyframe events and computes each keyframe's `DensePrior` once its neighbours are known."""
+
+    def __init__(self, config: DenseStageConfig, gt_depth: Optional[Callable[[int], Optional[np.ndarray]]] = None,
+                 omnidata: Optional[Callable[[], object]] = None):
+        self.config = config
+        self._gt_depth = gt_depth
+        self._omnidata_factory = omnidata
+        self._omnidata = None
+        self.events: dict[int, KeyframeEvent] = {}
+        self.poses: dict[int, np.ndarray] = {}
+        self.pending: list[int] = []
+
+    @property
+    def lookahead(self) -> int:
+        return self.config.neighbours // 2 if self.config.backend == "mvs" else 0
+
+    def add(self, event: KeyframeEvent) -> None:
+        self.events[event.frame_index] = event
+        for index, pose in zip(event.window_frame_indices, event.window_world_from_cam):
+            self.poses[int(index)] = pose
+        self.pending.append(event.frame_index)
+        self.pending.sort()
+
+    def ready(self, final: bool = False) -> list[int]:
+        """Pending keyframes whose neighbours are complete (all of them when `final`), oldest first; they leave the
+        pending list."""
+        known = sorted(self.events)
+        out = []
+        for k in list(self.pending):
+            newer = len(known) - 1 - known.index(k)
+            if final or newer >= self.lookahead:
+                out.append(k)
+                self.pending.remove(k)
+        return out
+
+    def view(self, k: int) -> KeyframeView:
+        e = self.events[k]
+        return KeyframeView(e.image, e.intrinsics, self.poses[k], e.patch_uv, e.patch_depth)
+
+    def prior(self, k: int) -> Optional[DensePrior]:
+        """The prior of keyframe k (None for the 'none' backend); a backend that cannot run for this keyframe (no
+        neighbours, no usable patches) falls back to the patch depths alone, with a logged reason."""
+        backend = self.config.backend
+        if backend == "none":
+            return None
+        known = np.array(sorted(self.events), np.int64)
+        order = np.argsort(np.abs(known - k), kind="stable")
+        neighbours = [self.view(int(j)) for j in known[order] if j != k][: self.config.neighbours]
+        gt_depth = None
+        if backend == "ground-truth":
+            gt_depth = self._gt_depth(k) if self._gt_depth is not None else None
+            if gt_depth is None:
+                raise ValueError(f"frame {k}: no ground-truth depth for the 'ground-truth' prior")
+        omnidata = None
+        if backend == "omnidata":
+            if self._omnidata is None and self._omnidata_factory is not None:
+                self._omnidata = self._omnidata_factory()  # loaded once, when the first prior is computed
+            omnidata = self._omnidata
+        view = self.view(k)
+        try:
+            return dense_prior(backend, view, neighbours, gt_depth=gt_depth, alignment=self.config.alignment,
+                               omnidata=omnidata)
+        except ValueError as err:
+            if backend == "ground-truth" or not np.isfinite(view.patch_depth).any():
+                raise
+            LOGGER.warning("keyframe %d: %s prior failed (%s); using the patch depths alone", k, backend, err)
+            return dense_prior("sparse", view, [])

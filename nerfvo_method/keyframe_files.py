@@ -1,0 +1,103 @@
+"""The keyframes in the run directory, written as they arrive and read back to replay a finished run.
+
+    RUN/keyframes/NNNNNN.png   the keyframe's image (NNNNNN: its position in the input stream)
+    RUN/keyframes/NNNNNN.npz   intrinsics, timestamp, the tracker's patches, the dense prior (camera frame)
+    RUN/keyframes.txt          one line per slot: slot, stream position, timestamp and the tracker's current pose
+                               (TUM order tx ty tz qx qy qz qw), rewritten whenever a pose changes
+    RUN/keyframes_refined.txt  the same with the refined poses, written with each checkpoint
+"""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from nerfvo_method.geometry.priors import DensePrior
+from nerfvo_method.keyframe_store import Keyframe
+from tracker.trajectory_io import rotation_to_quaternion_xyzw
+
+HEADER = "# slot stream_position timestamp tx ty tz qx qy qz qw"
+
+
+def write_pose_table(path: Path, frame_index: np.ndarray, timestamps: np.ndarray, world_from_cam: np.ndarray) -> None:
+    """One line per slot (see the module's docstring), written atomically."""
+    q = rotation_to_quaternion_xyzw(world_from_cam[:, :3, :3]) if len(world_from_cam) else np.zeros((0, 4))
+    lines = [HEADER] + [
+        f"{slot} {k} {t:.6f} " + " ".join(f"{v:.9f}" for v in (*T[:3, 3], *quat))
+        for slot, (k, t, T, quat) in enumerate(zip(frame_index, timestamps, world_from_cam, q))
+    ]
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(path)
+
+
+def read_pose_table(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(K,) stream positions, (K,) timestamps, (K, 4, 4) poses of a table written by `write_pose_table`."""
+    from scipy.spatial.transform import Rotation
+
+    rows = np.loadtxt(path, comments="#", ndmin=2)
+    if rows.shape[1] != 10 or not np.array_equal(rows[:, 0], np.arange(len(rows))):
+        raise ValueError(f"{path}: not a keyframe table ({HEADER[2:]})")
+    poses = np.tile(np.eye(4), (len(rows), 1, 1))
+    poses[:, :3, :3] = Rotation.from_quat(rows[:, 6:10]).as_matrix()
+    poses[:, :3, 3] = rows[:, 3:6]
+    return rows[:, 1].astype(np.int64), rows[:, 2], poses
+
+
+class KeyframeWriter:
+    """Writes each keyframe once, and the pose table whenever asked (called from the dense-geometry thread)."""
+
+    def __init__(self, run_dir: Path):
+        self.run_dir = Path(run_dir)
+        self.folder = self.run_dir / "keyframes"
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.Lock()
+
+    def write(self, keyframe: Keyframe) -> None:
+        stem = self.folder / f"{keyframe.frame_index:06d}"
+        bgr = cv2.cvtColor(keyframe.image, cv2.COLOR_RGB2BGR)
+        if not cv2.imwrite(str(stem.with_suffix(".png")), bgr):
+            raise OSError(f"{stem.with_suffix('.png')}: could not write the keyframe's image")
+        arrays = dict(frame_index=keyframe.frame_index, timestamp=keyframe.timestamp, intrinsics=keyframe.intrinsics,
+                      world_from_cam=keyframe.world_from_cam, patch_uv=keyframe.patch_uv,
+                      patch_depth=keyframe.patch_depth)
+        prior = keyframe.prior
+        if prior is not None:
+            arrays.update(depth=prior.depth.astype(np.float16), depth_confidence=prior.depth_confidence,
+                          normal=prior.normal.astype(np.float16), normal_confidence=prior.normal_confidence)
+        np.savez_compressed(stem.with_suffix(".npz"), **arrays)
+
+    def write_poses(self, frame_index: np.ndarray, timestamps: np.ndarray, world_from_cam: np.ndarray,
+                    name: str = "keyframes.txt") -> None:
+        with self._lock:
+            write_pose_table(self.run_dir / name, frame_index, timestamps, world_from_cam)
+
+
+def has_keyframes(run_dir: Path) -> bool:
+    return (Path(run_dir) / "keyframes.txt").is_file()
+
+
+def read_keyframes(run_dir: Path) -> list[Keyframe]:
+    """The keyframes of a run, in slot order, at the poses of its keyframe table."""
+    run_dir = Path(run_dir)
+    frames, _, poses = read_pose_table(run_dir / "keyframes.txt")
+    keyframes = []
+    for k, pose in zip(frames, poses):
+        stem = run_dir / "keyframes" / f"{k:06d}"
+        image = cv2.imread(str(stem.with_suffix(".png")), cv2.IMREAD_COLOR)
+        if image is None:
+            raise ValueError(f"{stem.with_suffix('.png')}: missing or unreadable keyframe image")
+        try:
+            data = np.load(stem.with_suffix(".npz"))
+        except (OSError, ValueError) as err:
+            raise ValueError(f"{stem.with_suffix('.npz')}: {err}") from None
+        prior = None
+        if "depth" in data:
+            prior = DensePrior(data["depth"].astype(np.float32), data["depth_confidence"],
+                               data["normal"].astype(np.float32), data["normal_confidence"])
+        keyframes.append(Keyframe(int(k), float(data["timestamp"]), cv2.cvtColor(image, cv2.COLOR_BGR2RGB),
+                                  data["intrinsics"], pose, data["patch_uv"], data["patch_depth"], prior))
+    return keyframes

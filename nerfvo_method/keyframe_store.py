@@ -1,0 +1,210 @@
+"""The keyframe store: the one owner of the keyframes that mapping trains on.
+
+Fixed capacity (nerfstudio sizes the appearance embedding and the camera optimizer once), slots filled in arrival
+order, thread-safe: the dense-geometry thread inserts keyframes and overwrites the poses that the tracker's window
+still optimises while the trainer samples rays from the active slots."""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+from typing import Optional, Sequence
+
+import numpy as np
+import torch
+from jaxtyping import Bool, Float, Int
+
+from nerfvo_method.geometry.priors import DensePrior
+
+
+@dataclass(frozen=True)
+class Keyframe:
+    """One keyframe as mapping sees it (tracker's world, OpenCV camera axes)."""
+
+    frame_index: int
+    """Position in the input stream."""
+    timestamp: float
+    image: np.ndarray
+    """(H, W, 3) uint8 RGB"""
+    intrinsics: np.ndarray
+    """(4,) fx fy cx cy"""
+    world_from_cam: np.ndarray
+    """(4, 4) the tracker's pose when the keyframe was inserted"""
+    patch_uv: np.ndarray
+    """(M, 2) the tracker's patch centres"""
+    patch_depth: np.ndarray
+    """(M,) their z-depths (tracker units)"""
+    prior: Optional[DensePrior] = None
+    """Dense depth and normals (camera frame), or None without a dense prior"""
+
+
+@dataclass(frozen=True)
+class RaySample:
+    """Pixels drawn from the active keyframes."""
+
+    slot: Int[torch.Tensor, "R"]
+    y: Int[torch.Tensor, "R"]
+    x: Int[torch.Tensor, "R"]
+    rgb: Float[torch.Tensor, "R 3"]
+    """in [0, 1]"""
+    depth: Float[torch.Tensor, "R"]
+    """prior z-depth in tracker units (0: none)"""
+    depth_mask: Bool[torch.Tensor, "R"]
+    normal_cam: Float[torch.Tensor, "R 3"]
+    """prior unit normals in the camera frame (OpenCV axes)"""
+    normal_mask: Bool[torch.Tensor, "R"]
+
+
+class StoreClosed(RuntimeError):
+    """Raised to a waiting reader when the producer failed."""
+
+
+class KeyframeStore:
+    """Preallocated buffers for `capacity` keyframes of one image size (untouched slots cost no memory)."""
+
+    def __init__(self, capacity: int, height: int, width: int):
+        if capacity < 1:
+            raise ValueError(f"a keyframe store needs a capacity of at least 1, got {capacity}")
+        self.capacity, self.height, self.width = capacity, height, width
+        self.images = torch.empty((capacity, height, width, 3), dtype=torch.uint8)
+        self.depth = torch.empty((capacity, height, width), dtype=torch.float32)
+        self.depth_mask = torch.empty((capacity, height, width), dtype=torch.bool)
+        self.normal_cam = torch.empty((capacity, height, width, 3), dtype=torch.float16)
+        self.normal_mask = torch.empty((capacity, height, width), dtype=torch.bool)
+        self.world_from_cam = np.full((capacity, 4, 4), np.nan)
+        self.frame_index = np.full(capacity, -1, np.int64)
+        self.timestamps = np.full(capacity, np.nan)
+        self.in_window = np.zeros(capacity, bool)
+        self.keyframes: list[Keyframe] = []
+        self.pose_version = 0
+        """Incremented whenever a pose changes (readers re-sync their cameras when it moves)."""
+        self.finished = False
+        """True once the producer has inserted its last keyframe."""
+        self._count = 0
+        self._slot_of: dict[int, int] = {}
+        self._error: Optional[BaseException] = None
+        self._changed = threading.Condition()
+
+    # ---- producer side -------------------------------------------------------------------------------------------
+
+    def insert(self, keyframe: Keyframe, in_window: bool = True) -> int:
+        """Adds a keyframe in the next slot and returns the slot."""
+        h, w = keyframe.image.shape[:2]
+        if (h, w) != (self.height, self.width):
+            raise ValueError(f"keyframe {keyframe.frame_index}: image {w}x{h}, the store holds {self.width}x{self.height}")
+        with self._changed:
+            if keyframe.frame_index in self._slot_of:
+                raise ValueError(f"keyframe {keyframe.frame_index} is already in the store")
+            slot = self._count
+            if slot >= self.capacity:
+                raise ValueError(f"the keyframe store is full ({self.capacity} keyframes)")
+            self.images[slot] = torch.from_numpy(np.ascontiguousarray(keyframe.image))
+            prior = keyframe.prior
+            if prior is None:
+                self.depth[slot] = 0
+                self.depth_mask[slot] = False
+                self.normal_cam[slot] = 0
+                self.normal_mask[slot] = False
+            else:
+                self.depth[slot] = torch.from_numpy(np.asarray(prior.depth, np.float32))
+                self.depth_mask[slot] = torch.from_numpy(np.asarray(prior.depth_confidence, bool) & (prior.depth > 0))
+                self.normal_cam[slot] = torch.from_numpy(np.nan_to_num(prior.normal).astype(np.float16))
+                self.normal_mask[slot] = torch.from_numpy(np.asarray(prior.normal_confidence, bool))
+            self.world_from_cam[slot] = keyframe.world_from_cam
+            self.frame_index[slot] = keyframe.frame_index
+            self.timestamps[slot] = keyframe.timestamp
+            self.in_window[slot] = in_window
+            self.keyframes.append(keyframe)
+            self._slot_of[keyframe.frame_index] = slot
+            self._count = slot + 1
+            self.pose_version += 1
+            self._changed.notify_all()
+        return slot
+
+    def update_window(self, frame_indices: Sequence[int], world_from_cam: np.ndarray) -> int:
+        """The tracker's current window: these keyframes take its poses (those not inserted yet are skipped) and
+        every other keyframe has left the window (keeps its refined pose from now on). Returns how many changed."""
+        with self._changed:
+            window = np.zeros(self.capacity, bool)
+            changed = 0
+            for index, pose in zip(frame_indices, world_from_cam):
+                slot = self._slot_of.get(int(index))
+                if slot is None:
+                    continue
+                window[slot] = True
+                if not np.array_equal(self.world_from_cam[slot], pose):
+                    self.world_from_cam[slot] = pose
+                    changed += 1
+            self.in_window[:] = window
+            if changed:
+                self.pose_version += 1
+            self._changed.notify_all()
+        return changed
+
+    def finish(self) -> None:
+        """The producer is done: no keyframe is in the tracker's window any more."""
+        with self._changed:
+            self.finished = True
+            self.in_window[:] = False
+            self.pose_version += 1
+            self._changed.notify_all()
+
+    def fail(self, error: BaseException) -> None:
+        """The producer died: readers waiting for keyframes get `StoreClosed` from `error`."""
+        with self._changed:
+            self._error = error
+            self._changed.notify_all()
+
+    # ---- reader side ---------------------------------------------------------------------------------------------
+
+    @property
+    def count(self) -> int:
+        """Number of active keyframes (slots 0 .. count - 1)."""
+        return self._count
+
+    def slot_of(self, frame_index: int) -> Optional[int]:
+        return self._slot_of.get(int(frame_index))
+
+    def raise_if_failed(self) -> None:
+        if self._error is not None:
+            raise StoreClosed(str(self._error)) from self._error
+
+    def wait_for(self, count: int, timeout: Optional[float] = None) -> bool:
+        """Blocks until `count` keyframes are in (or the producer finished with fewer, or failed)."""
+        with self._changed:
+            self._changed.wait_for(lambda: self._count >= count or self.finished or self._error is not None, timeout)
+            self.raise_if_failed()
+            return self._count >= count
+
+    def poses(self) -> tuple[np.ndarray, np.ndarray, int]:
+        """(K, 4, 4) the active keyframes' poses, (K,) whether each is in the tracker's window, and the version."""
+        with self._changed:
+            k = self._count
+            return self.world_from_cam[:k].copy(), self.in_window[:k].copy(), self.pose_version
+
+    def sample(self, num_rays: int, generator: torch.Generator, slots: Optional[torch.Tensor] = None) -> RaySample:
+        """Pixels drawn uniformly from the active keyframes (or from the given slots)."""
+        with self._changed:
+            self.raise_if_failed()
+            if self._count == 0:
+                raise RuntimeError("no keyframes to sample rays from yet")
+            if slots is None:
+                slot = torch.randint(self._count, (num_rays,), generator=generator)
+            else:
+                slot = slots[torch.randint(len(slots), (num_rays,), generator=generator)]
+            y = torch.randint(self.height, (num_rays,), generator=generator)
+            x = torch.randint(self.width, (num_rays,), generator=generator)
+            return RaySample(
+                slot=slot, y=y, x=x,
+                rgb=self.images[slot, y, x].float() / 255.0,
+                depth=self.depth[slot, y, x].clone(),
+                depth_mask=self.depth_mask[slot, y, x].clone(),
+                normal_cam=self.normal_cam[slot, y, x].float(),
+                normal_mask=self.normal_mask[slot, y, x].clone(),
+            )
+
+    def image(self, slot: int) -> torch.Tensor:
+        """(H, W, 3) float image of a slot, in [0, 1]."""
+        if not 0 <= slot < self._count:
+            raise IndexError(f"slot {slot} is not active ({self._count} keyframes)")
+        return self.images[slot].float() / 255.0
