@@ -53,6 +53,7 @@ class NerfVOTrainerConfig(TrainerConfig):
 class NerfVOTrainer(Trainer):
     config: NerfVOTrainerConfig
     _mapping_start: Optional[float] = None
+    _keyframes_at_start: int = 0
 
     def train(self) -> None:
         """nerfstudio's training loop while the front end streams keyframes in. A front-end failure stops the run
@@ -62,6 +63,7 @@ class NerfVOTrainer(Trainer):
 
         self._mapping_start = time.perf_counter()
         datamanager = self.pipeline.datamanager
+        self._keyframes_at_start = datamanager.store.count
         try:
             super().train()
         except (FrontendError, StoreClosed) as err:
@@ -101,6 +103,7 @@ class NerfVOTrainer(Trainer):
             "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
             "device": str(self.device),
             "keyframes": self.pipeline.datamanager.store.count,
+            "keyframes_when_mapping_started": self._keyframes_at_start,
         }
         if torch.cuda.is_available() and str(self.device).startswith("cuda"):
             runtime["peak_gpu_memory_mib"] = torch.cuda.max_memory_allocated() / 2**20

@@ -1,0 +1,116 @@
+"""The keyframe store under concurrent insertion, pose overwrite and sampling; the dense stage's neighbour policy."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+import torch
+
+from nerfvo_method.geometry.stage import DenseStage, DenseStageConfig
+from nerfvo_method.keyframe_store import Keyframe, KeyframeStore, StoreClosed
+from tracker.events import KeyframeEvent
+
+H, W = 6, 8
+
+
+def _keyframe(index: int, x: float = 0.0) -> Keyframe:
+    image = np.full((H, W, 3), index, np.uint8)  # the colour says which keyframe a ray came from
+    pose = np.eye(4)
+    pose[0, 3] = x
+    return Keyframe(index, float(index), image, np.array([8.0, 8.0, 4.0, 3.0]), pose, np.zeros((0, 2)), np.zeros(0))
+
+
+def test_store_grows_and_takes_pose_overwrites_while_rays_are_sampled():
+    store = KeyframeStore(capacity=40, height=H, width=W)
+    done = threading.Event()
+    errors = []
+
+    def produce():
+        try:
+            for i in range(30):
+                store.insert(_keyframe(i))
+                # the window: the last three keyframes, moved by the tracker
+                window = list(range(max(0, i - 2), i + 1))
+                store.update_window(window, np.stack([_keyframe(j, x=100 * i + j).world_from_cam for j in window]))
+            store.finish()
+        except Exception as err:  # noqa: BLE001
+            errors.append(err)
+        finally:
+            done.set()
+
+    generator = torch.Generator().manual_seed(0)
+    thread = threading.Thread(target=produce)
+    assert store.wait_for(1, timeout=0) is False
+    thread.start()
+    assert store.wait_for(1, timeout=10)
+    seen_counts = []
+    while not done.is_set() or len(seen_counts) < 5:
+        count = store.count
+        sample = store.sample(64, generator)
+        seen_counts.append(count)
+        # each ray's colour is its slot's (slot i holds keyframe i), and only active slots are drawn
+        assert torch.all(sample.rgb * 255 == sample.slot[:, None].float())
+        assert int(sample.slot.max()) < store.count
+    thread.join()
+    assert not errors and store.count == 30 and store.finished
+    poses, in_window, _ = store.poses()
+    # keyframes that left the window kept the pose of their last window; the window's last update is in
+    assert poses[0, 0, 3] == 100 * 2 + 0
+    assert poses[27, 0, 3] == 100 * 29 + 27 and poses[29, 0, 3] == 100 * 29 + 29
+    assert not in_window.any()  # the producer finished: nothing is in the tracker's window any more
+    assert len(set(seen_counts)) > 1  # sampling went on while the store grew
+
+
+def test_window_flags_follow_the_latest_window():
+    store = KeyframeStore(capacity=5, height=H, width=W)
+    for i in range(4):
+        store.insert(_keyframe(i))
+    version = store.poses()[2]
+    assert store.update_window([2, 3, 7], np.stack([np.eye(4)] * 3)) == 0  # 7 is not inserted yet: skipped
+    _, in_window, same = store.poses()
+    assert in_window.tolist() == [False, False, True, True] and same == version  # no pose changed
+    assert store.update_window([3], _keyframe(3, x=1.0).world_from_cam[None]) == 1
+    assert store.poses()[2] > version
+
+
+def test_store_rejects_overflow_duplicates_and_other_sizes():
+    store = KeyframeStore(capacity=2, height=H, width=W)
+    store.insert(_keyframe(0))
+    with pytest.raises(ValueError, match="already"):
+        store.insert(_keyframe(0))
+    store.insert(_keyframe(1))
+    with pytest.raises(ValueError, match="full"):
+        store.insert(_keyframe(2))
+    other = Keyframe(5, 5.0, np.zeros((H + 1, W, 3), np.uint8), np.ones(4), np.eye(4), np.zeros((0, 2)), np.zeros(0))
+    with pytest.raises(ValueError, match="image"):
+        KeyframeStore(3, H, W).insert(other)
+
+
+def test_a_failed_producer_wakes_the_waiting_reader():
+    store = KeyframeStore(capacity=3, height=H, width=W)
+    threading.Timer(0.2, store.fail, args=(RuntimeError("frame 7: corrupt"),)).start()
+    with pytest.raises(StoreClosed, match="frame 7: corrupt"):
+        store.wait_for(2, timeout=10)
+
+
+def _event(k: int) -> KeyframeEvent:
+    image = np.zeros((H, W, 3), np.uint8)
+    pose = np.eye(4)
+    pose[2, 3] = k
+    return KeyframeEvent(k, float(k), image, np.array([8.0, 8.0, 4.0, 3.0]), np.array([[4.0, 3.0]]),
+                         np.array([2.0]), np.array([k]), pose[None])
+
+
+def test_multi_view_stereo_waits_for_newer_neighbours_and_the_others_do_not():
+    mvs = DenseStage(DenseStageConfig(backend="mvs", neighbours=4))
+    ready = []
+    for k in (0, 5, 9, 14):
+        mvs.add(_event(k))
+        ready.append(mvs.ready())
+    assert ready == [[], [], [0], [5]]  # two newer keyframes first
+    assert mvs.ready(final=True) == [9, 14]
+    sparse = DenseStage(DenseStageConfig(backend="sparse"))
+    sparse.add(_event(3))
+    assert sparse.ready() == [3]
