@@ -209,8 +209,9 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
             return stream.timestamps, meta["world_from_cam"]
         if self.frontend is not None:
             trajectory = self.frontend.trajectory()
-            if trajectory is not None:
-                return trajectory.timestamps, trajectory.world_from_cam
+            if trajectory is None:  # nothing published yet
+                return np.zeros(0), np.zeros((0, 4, 4))
+            return trajectory.timestamps, trajectory.world_from_cam
         from tracker.trajectory_io import read_tum
 
         return read_tum(Path(self.dataparser.config.run_dir) / "trajectory_tracking.txt")

@@ -31,6 +31,8 @@ from tracker.trajectory_io import write_tum
 LOGGER = logging.getLogger("nerfvo.frontend")
 SAVE_EVERY = 50
 """Frames between rewrites of the tracking trajectory so far."""
+PUBLISH_EVERY = 10
+"""Frames between updates of the in-memory trajectory (what the viewer and the checkpoints see)."""
 _END = object()
 
 
@@ -123,11 +125,12 @@ class Frontend:
             except queue.Full:
                 continue
 
-    def _publish(self, tracker: Tracker, frames: int) -> None:
+    def _publish(self, tracker: Tracker, frames: int, write: bool = True) -> None:
         trajectory = tracker.trajectory()
         with self._lock:
             self._trajectory, self._frames = trajectory, frames
-        write_tum(self.run_dir / "trajectory_tracking.txt", trajectory.timestamps, trajectory.world_from_cam,
+        if write:
+            write_tum(self.run_dir / "trajectory_tracking.txt", trajectory.timestamps, trajectory.world_from_cam,
                   trajectory.lost)
 
     def _track(self) -> None:
@@ -153,8 +156,8 @@ class Frontend:
                     self._put(event)
                 with self._lock:
                     self._frames = i + 1
-                if (i + 1) % SAVE_EVERY == 0:
-                    self._publish(tracker, i + 1)
+                if (i + 1) % PUBLISH_EVERY == 0:
+                    self._publish(tracker, i + 1, write=(i + 1) % SAVE_EVERY == 0)
         except BaseException:
             if len(tracker.timestamps):
                 self._publish(tracker, len(tracker.timestamps))  # keep what was tracked

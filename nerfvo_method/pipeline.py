@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Type
+from typing import List, Optional, Type
 
 import numpy as np
 import torch
 
+from nerfstudio.engine.callbacks import TrainingCallback, TrainingCallbackLocation
 from nerfstudio.pipelines.base_pipeline import VanillaPipeline, VanillaPipelineConfig
 
 from nerfvo_method.conventions import nerfstudio_to_opencv
@@ -33,11 +34,27 @@ class NerfVOPipeline(VanillaPipeline):
         # Every path that loads a checkpoint (resume, ns-viewer, ns-export) builds the pipeline first.
         allow_nerfstudio_checkpoints()
         super().__init__(config, *args, **kwargs)
+        from nerfvo_method.live_view import LiveView
+
+        self.last_loss: Optional[float] = None
+        self.live_view = LiveView(self)
+
+    @property
+    def streaming(self) -> bool:
+        """True while (or after) this pipeline's own front end tracks the sequence."""
+        return self.datamanager.frontend is not None
+
+    def get_training_callbacks(self, training_callback_attributes) -> List[TrainingCallback]:
+        callbacks = super().get_training_callbacks(training_callback_attributes)
+        live = TrainingCallback([TrainingCallbackLocation.AFTER_TRAIN_ITERATION], self.live_view.update)
+        return callbacks + [live]
 
     def get_train_loss_dict(self, step: int):
         # The tracker's window moves on between iterations: only keyframes that left it are refined.
         self.model.set_trainable_cameras(self.datamanager.trainable_cameras())
-        return super().get_train_loss_dict(step)
+        outputs, loss_dict, metrics_dict = super().get_train_loss_dict(step)
+        self.last_loss = float(sum(loss.detach() for loss in loss_dict.values()))
+        return outputs, loss_dict, metrics_dict
 
     def refined_world_from_cam(self) -> np.ndarray:
         """(K, 4, 4) the active keyframes' camera-to-world after the joint pose optimisation, in the tracker's world
@@ -72,6 +89,8 @@ class NerfVOPipeline(VanillaPipeline):
         from nerfvo_method.keyframe_files import write_pose_table
         from tracker.trajectory_io import write_tum
 
+        if len(self.datamanager.tracked_every_frame()[0]) == 0:
+            return  # the tracker has published nothing yet
         timestamps, placed = self.refined_every_frame()
         valid = np.all(np.isfinite(placed.reshape(len(placed), -1)), axis=1)  # ground truth may have gaps
         write_tum(run_dir / "trajectory_refined.txt", timestamps[valid], placed[valid])

@@ -85,7 +85,21 @@ class NerfVOTrainer(Trainer):
         if frontend is not None and not frontend.done.is_set():
             CONSOLE.print("nerfvo: mapping iterations done; waiting for the tracker to finish the sequence")
         self.pipeline.datamanager.finish()
+        self.pipeline.live_view.update(step=self.step, force=True)
         super()._after_train()
+
+    def _init_viewer_state(self) -> None:
+        # A streaming run's dataset is one placeholder camera per frame; its keyframes are drawn by the live view as
+        # they arrive, so nerfstudio's start-up drawing of the training cameras is skipped.
+        if self.viewer_state is not None and self.pipeline.streaming:
+            config = self.viewer_state.config
+            shown, config.max_num_display_images = config.max_num_display_images, 0
+            try:
+                super()._init_viewer_state()
+            finally:
+                config.max_num_display_images = shown
+        else:
+            super()._init_viewer_state()
 
     def save_checkpoint(self, step: int) -> None:
         super().save_checkpoint(step)

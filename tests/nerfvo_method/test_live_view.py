@@ -1,0 +1,115 @@
+"""The live viewer: a streaming run with nerfstudio's viewer on, opened in headless Chromium; streamed keyframes
+appear in viser's scene as they arrive and sit at their refined poses."""
+
+from __future__ import annotations
+
+import shutil
+import socket
+import subprocess
+import threading
+import time
+
+import numpy as np
+import pytest
+
+CHROMIUM_FLAGS = [
+    "--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader", "--disable-background-networking", "--disable-component-update",
+    "--disable-default-apps", "--disable-sync", "--disable-extensions", "--no-first-run", "--no-default-browser-check",
+    "--metrics-recording-only", "--disable-features=Translate,MediaRouter,OptimizationHints", "--hide-scrollbars",
+    "--window-size=1024,768",
+]
+
+
+@pytest.fixture(scope="module")
+def sequence40(tmp_path_factory):
+    from dataparsers.synthetic.writer import generate_sequence
+
+    return generate_sequence(tmp_path_factory.mktemp("s40v") / "seq", num_frames=40, width=64, height=48, seed=3)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _frustums(server) -> dict:
+    import viser
+
+    from nerfvo_method.live_view import KEYFRAMES
+
+    return {name: h for name, h in server.scene._handle_from_node_name.items()
+            if name.startswith(KEYFRAMES + "/") and isinstance(h, viser.CameraFrustumHandle)}
+
+
+def test_streamed_keyframes_appear_in_the_viewer(sequence40, tmp_path):
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chromium is None:
+        pytest.skip("chromium is not installed (./scripts/test installs Debian's chromium package)")
+    import cv2
+
+    from nerfvo_method.live_view import PATCHES, TRAJECTORY, VISER_SCALE
+    from nerfvo_method.method import build_method
+    from nerfvo_method.conventions import opencv_to_nerfstudio
+
+    config = build_method().config
+    config.profile = "cpu"
+    config.output_dir = tmp_path / "outputs"
+    config.experiment_name, config.timestamp = "live", "run"
+    config.max_num_iterations = 300
+    config.steps_per_eval_batch = config.steps_per_eval_image = config.steps_per_save = 100000
+    config.vis = "viewer"
+    port = _free_port()
+    config.viewer.websocket_port, config.viewer.websocket_host = port, "127.0.0.1"
+    config.viewer.quit_on_train_completion = True
+    datamanager_config = config.pipeline.datamanager
+    datamanager_config.dataparser.data = sequence40
+    datamanager_config.fps = 10  # a 10 Hz camera: the 40 frames stream in for about 4 s
+    config.save_config()
+    datamanager_config.train_num_rays_per_batch = 256
+    trainer = config.setup(local_rank=0, world_size=1)
+    trainer.setup()
+    server = trainer.viewer_state.viser_server
+    errors = []
+
+    def train():
+        try:
+            trainer.train()
+        except BaseException as err:  # noqa: BLE001
+            errors.append(err)
+
+    thread = threading.Thread(target=train, daemon=True)
+    thread.start()
+    shot = tmp_path / "viewer.png"
+    browser = subprocess.Popen([chromium, *CHROMIUM_FLAGS, f"--screenshot={shot}", "--virtual-time-budget=20000",
+                                f"http://127.0.0.1:{port}"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    counts, connected = [], False
+    deadline = time.monotonic() + 240
+    while thread.is_alive() and time.monotonic() < deadline:
+        counts.append(len(_frustums(server)))
+        connected |= len(server.get_clients()) > 0
+        time.sleep(0.2)
+    thread.join(timeout=5)
+    try:
+        browser.wait(timeout=90)
+    finally:
+        browser.kill()
+    assert not errors, errors
+    store = trainer.pipeline.datamanager.store
+    assert connected, "the browser never connected to the viewer"
+    frustums = _frustums(server)
+    assert len(frustums) == store.count >= 3
+    assert len(set(counts)) > 2 and counts[0] < store.count  # keyframes appeared one by one, as they streamed in
+    # each frustum stands at its keyframe's refined pose (the viewer's scale)
+    refined = opencv_to_nerfstudio(trainer.pipeline.datamanager.scene_transform.poses_to_nerf(
+        trainer.pipeline.refined_world_from_cam()))
+    for slot in range(store.count):
+        handle = frustums[f"/nerfvo/keyframes/{int(store.frame_index[slot]):06d}"]
+        assert np.allclose(handle.position, refined[slot, :3, 3] * VISER_SCALE, atol=1e-4)
+    names = server.scene._handle_from_node_name
+    assert TRAJECTORY in names and PATCHES in names
+    assert trainer.pipeline.live_view.keyframes.value == str(store.count)
+    image = cv2.imread(str(shot))
+    assert image is not None, browser.stdout.read().decode(errors="replace")[-2000:]
+    assert image.std() > 5  # not a blank page
