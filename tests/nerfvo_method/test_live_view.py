@@ -113,3 +113,22 @@ def test_streamed_keyframes_appear_in_the_viewer(sequence40, tmp_path):
     image = cv2.imread(str(shot))
     assert image is not None, browser.stdout.read().decode(errors="replace")[-2000:]
     assert image.std() > 5  # not a blank page
+    trainer.shutdown()  # stops the training viewer's server
+
+    # ns-viewer on the finished run: nerfstudio draws every keyframe, the live view adds trajectory and patches
+    from nerfstudio.utils.eval_utils import eval_setup
+    from nerfstudio.viewer.viewer import Viewer
+
+    run = trainer.base_dir
+    loaded, pipeline, _, _ = eval_setup(run / "config.yml", test_mode="test")
+    loaded.viewer.websocket_port = _free_port()
+    viewer = Viewer(loaded.viewer, log_filename=tmp_path / "viewer_log.txt", datapath=run, pipeline=pipeline)
+    try:
+        viewer.init_scene(train_dataset=pipeline.datamanager.train_dataset, train_state="completed",
+                          eval_dataset=pipeline.datamanager.eval_dataset)
+        assert len(viewer.camera_handles) == store.count
+        replayed = viewer.viser_server.scene._handle_from_node_name
+        assert TRAJECTORY in replayed and PATCHES in replayed
+        assert pipeline.live_view.keyframes.value == str(store.count)
+    finally:
+        viewer.viser_server.stop()
