@@ -69,7 +69,8 @@ class DenseStage:
 
     def prior(self, k: int) -> Optional[DensePrior]:
         """The prior of keyframe k (None for the 'none' backend); a backend that cannot run for this keyframe (no
-        neighbours, no usable patches) falls back to the patch depths alone, with a logged reason."""
+        neighbours, no usable patches) falls back to the patch depths alone, or to no prior where no patch has a
+        depth, with a logged reason."""
         backend = self.config.backend
         if backend == "none":
             return None
@@ -87,11 +88,17 @@ class DenseStage:
                 self._omnidata = self._omnidata_factory()  # loaded once, when the first prior is computed
             omnidata = self._omnidata
         view = self.view(k)
+        if backend in ("mvs", "omnidata", "sparse") and not (np.isfinite(view.patch_depth) & (view.patch_depth > 0)).any():
+            LOGGER.warning("keyframe %d: no patch has a depth to align to; no %s prior", k, backend)
+            return None
+        if backend == "mvs" and not neighbours:
+            LOGGER.warning("keyframe %d: no neighbouring keyframe for stereo; using the patch depths alone", k)
+            return dense_prior("sparse", view, [])
         try:
             return dense_prior(backend, view, neighbours, gt_depth=gt_depth, alignment=self.config.alignment,
                                omnidata=omnidata)
         except ValueError as err:
-            if backend == "ground-truth" or not np.isfinite(view.patch_depth).any():
+            if backend == "ground-truth":
                 raise
             LOGGER.warning("keyframe %d: %s prior failed (%s); using the patch depths alone", k, backend, err)
             return dense_prior("sparse", view, [])

@@ -114,3 +114,23 @@ def test_multi_view_stereo_waits_for_newer_neighbours_and_the_others_do_not():
     sparse = DenseStage(DenseStageConfig(backend="sparse"))
     sparse.add(_event(3))
     assert sparse.ready() == [3]
+
+
+def test_a_keyframe_without_neighbours_or_patch_depths_falls_back_with_a_logged_reason(caplog):
+    import logging
+
+    alone = DenseStage(DenseStageConfig(backend="mvs", neighbours=4))
+    alone.add(_event(0))
+    with caplog.at_level(logging.WARNING, logger="nerfvo.geometry"):
+        (k,) = alone.ready(final=True)
+        prior = alone.prior(k)
+    assert prior is not None and prior.depth_confidence.sum() > 0  # the patch depths alone
+    assert "keyframe 0: no neighbouring keyframe" in caplog.text and "patch depths alone" in caplog.text
+    blind = DenseStage(DenseStageConfig(backend="mvs", neighbours=4))
+    for k in (0, 1, 2):
+        event = _event(k)
+        blind.add(KeyframeEvent(**{**event.__dict__, "patch_depth": np.array([np.nan])}))
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="nerfvo.geometry"):
+        assert blind.prior(0) is None
+    assert "no patch has a depth" in caplog.text
