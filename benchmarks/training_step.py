@@ -7,10 +7,13 @@ from pathlib import Path
 from typing import Optional
 
 
-def make_step(data: Path, profile: str, rays: Optional[int] = None, cpu_hash_encoding: bool = True):
+def make_step(data: Path, profile: str, rays: Optional[int] = None, cpu_hash_encoding: bool = True,
+              priors: bool = False, plain: bool = False):
     """A function running one training iteration (zero grad, loss, backward, optimiser step) of the nerfvo pipeline
     on `data`'s ground-truth poses (poses do not change an iteration's cost), returning (seconds, loss); `rays`
-    defaults to the profile's. The function's `rays` attribute says how many it uses."""
+    defaults to the profile's. `priors`: the dataset's depth as the dense prior, so that the depth and normal losses
+    run; `plain`: nerfacto's own losses only, no normals rendered. The function's `rays` attribute says how many it
+    uses."""
     import torch
     from nerfstudio.engine.optimizers import Optimizers
 
@@ -25,6 +28,11 @@ def make_step(data: Path, profile: str, rays: Optional[int] = None, cpu_hash_enc
     if rays is not None:
         config.pipeline.datamanager.train_num_rays_per_batch = rays
     config.pipeline.model.cpu_hash_encoding = cpu_hash_encoding
+    if priors:
+        config.pipeline.datamanager.dataparser.dense_prior = "ground-truth"
+    if plain:
+        config.pipeline.model.predict_normals = False
+        config.pipeline.model.depth_loss_mult = config.pipeline.model.normal_loss_mult = 0.0
     torch.manual_seed(0)
     pipeline = config.pipeline.setup(device="cpu", test_mode="val")
     pipeline.train()
@@ -34,7 +42,7 @@ def make_step(data: Path, profile: str, rays: Optional[int] = None, cpu_hash_enc
     def step() -> tuple[float, float]:
         start = time.perf_counter()
         optimizers.zero_grad_all()
-        torch.manual_seed(1000 + state["step"])  # the same rays for both pipelines
+        torch.manual_seed(1000 + state["step"])  # the same samples for both pipelines (rays: the datamanager's seed)
         _, loss_dict, _ = pipeline.get_train_loss_dict(state["step"])
         loss = sum(loss_dict.values())
         loss.backward()
