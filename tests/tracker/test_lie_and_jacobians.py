@@ -14,9 +14,15 @@ def _random_poses(n, scale=0.3, seed=0):
 
 
 def test_exp_log_round_trip_and_inverse():
-    xi = torch.randn(50, 6, dtype=D) * 0.8
+    xi = torch.randn(200, 6, dtype=D, generator=torch.Generator().manual_seed(0)) * 1.2
     T = se3_exp(xi)
-    assert torch.allclose(se3_log(T), xi, atol=1e-9)
+    # log inverts exp for rotation angles below pi; beyond, it returns the same motion with the angle 2 pi - theta
+    principal = xi[:, 3:].norm(dim=1) < torch.pi - 1e-3
+    assert principal.sum() > 150 and (~principal).sum() > 0
+    assert torch.allclose(se3_log(T[principal]), xi[principal], atol=1e-9)
+    assert torch.allclose(se3_exp(se3_log(T)), T, atol=1e-9)
+    assert torch.all(se3_log(T)[:, 3:].norm(dim=1) <= torch.pi + 1e-9)
+    xi, T = xi[:50], T[:50]
     assert torch.allclose(T @ inverse(T), torch.eye(4, dtype=D).expand(50, 4, 4), atol=1e-12)
     R = T[:, :3, :3]
     assert torch.allclose(R @ R.transpose(1, 2), torch.eye(3, dtype=D).expand(50, 3, 3), atol=1e-12)
