@@ -1,9 +1,11 @@
 """The front end of mapping: the tracker and the dense-geometry stage, each in its own thread, feeding the store.
 
-    frames --(tracker thread: Tracker(t, image))--> bounded queue of events --(dense thread: DenseStage)--> store
+    frames --(tracker process: Tracker(t, image))--> relay thread --> bounded queue of events
+           --(dense thread: DenseStage)--> store
 
-The tracker thread reads frames as fast as it can (or at a sensor rate) and keeps `trajectory_tracking.txt` in the
-run directory up to date; the dense thread computes each keyframe's prior, inserts it in the `KeyframeStore`, writes
+The tracker runs in its own process (`tracking_process.py`: its small tensor operations would otherwise wait on the
+trainer's interpreter lock), reading frames as fast as it can (or at a sensor rate); the relay thread passes its
+events on and keeps `trajectory_tracking.txt` in the run directory up to date; the dense thread computes each keyframe's prior, inserts it in the `KeyframeStore`, writes
 it to the run directory and passes the window's pose updates on. A thread that fails records its error, closes the
 store (so a waiting trainer wakes up and raises it) and stops the other."""
 
@@ -25,14 +27,10 @@ from nerfvo_method.keyframe_files import KeyframeWriter
 from nerfvo_method.keyframe_store import Keyframe, KeyframeStore
 from tracker.config import TrackerConfig
 from tracker.events import KeyframeEvent, TrackingLost
-from tracker.tracker import Tracker, Trajectory
+from tracker.tracker import Trajectory
 from tracker.trajectory_io import write_tum
 
 LOGGER = logging.getLogger("nerfvo.frontend")
-SAVE_EVERY = 50
-"""Frames between rewrites of the tracking trajectory so far."""
-PUBLISH_EVERY = 10
-"""Frames between updates of the in-memory trajectory (what the viewer and the checkpoints see)."""
 _END = object()
 
 
@@ -67,9 +65,10 @@ class Frontend:
         self._start = 0.0
         self._seconds = float("nan")
         self.error: Optional[BaseException] = None
+        self._process = None
         self.tracking_done = threading.Event()
         self.done = threading.Event()
-        self._threads = [threading.Thread(target=self._guard, args=(self._track,), name="nerfvo-tracker", daemon=True),
+        self._threads = [threading.Thread(target=self._guard, args=(self._track,), name="nerfvo-tracking-relay", daemon=True),
                          threading.Thread(target=self._guard, args=(self._densify,), name="nerfvo-dense", daemon=True)]
 
     # ---- control -------------------------------------------------------------------------------------------------
@@ -125,55 +124,64 @@ class Frontend:
             except queue.Full:
                 continue
 
-    def _publish(self, tracker: Tracker, frames: int, write: bool = True) -> None:
-        trajectory = tracker.trajectory()
-        with self._lock:
-            self._trajectory, self._frames = trajectory, frames
-        if write:
-            write_tum(self.run_dir / "trajectory_tracking.txt", trajectory.timestamps, trajectory.world_from_cam,
-                  trajectory.lost)
-
     def _track(self) -> None:
-        from dataparsers.stream import DataError
+        """Starts the tracker process and relays its messages: events to the dense thread, trajectories to
+        `trajectory()` and the run directory, a failure to `error`."""
+        import multiprocessing as mp
+        from dataclasses import replace
 
-        stream = self.stream
-        tracker = Tracker(self.tracker_config, stream.intrinsics.as_array())
+        from nerfvo_method.tracking_process import TrackingFailed, TrajectorySnapshot, run_tracker
+
+        context = mp.get_context("spawn")  # no fork of a process that holds torch's threads
+        messages = context.Queue(maxsize=64)
+        stop = context.Event()
+        stream = replace(self.stream, _video=None, _undistort_maps=None)  # no open handles across processes
+        process = context.Process(target=run_tracker, name="nerfvo-tracker",
+                                  args=(stream, self.tracker_config, self.run_dir, self.fps, messages, stop),
+                                  daemon=True)
+        process.start()
+        self._process = process
         try:
-            for i, record in enumerate(stream.records):
+            while True:
                 if self._stop.is_set():
-                    LOGGER.warning("tracking stopped at frame %d of %d", i, len(stream))
-                    break
-                if self.fps:
-                    delay = self._start + i / self.fps - time.perf_counter()
-                    if delay > 0:
-                        time.sleep(delay)
+                    stop.set()
                 try:
-                    image = stream.image(i)
-                except DataError as err:
-                    raise DataError(f"{err} (the poses before it are in "
-                                    f"{self.run_dir / 'trajectory_tracking.txt'})") from None
-                for event in tracker(record.timestamp, image):
-                    self._put(event)
-                with self._lock:
-                    self._frames = i + 1
-                if (i + 1) % PUBLISH_EVERY == 0:
-                    self._publish(tracker, i + 1, write=(i + 1) % SAVE_EVERY == 0)
-        except BaseException:
-            if len(tracker.timestamps):
-                self._publish(tracker, len(tracker.timestamps))  # keep what was tracked
-            raise
-        trajectory, last = tracker.terminate()
-        for event in last:
-            self._put(event)
-        with self._lock:
-            self._seconds = time.perf_counter() - self._start
-        self._publish(tracker, len(trajectory.timestamps))
-        summary = {"tracking_frames": len(trajectory.timestamps), "tracking_seconds": self._seconds,
-                   "tracking_fps": len(trajectory.timestamps) / self._seconds if self._seconds > 0 else 0.0,
-                   "keyframes": int(trajectory.keyframe.sum())}
-        (self.run_dir / "runtime_tracking.json").write_text(json.dumps(summary, indent=2) + "\n")
+                    item = messages.get(timeout=0.2)
+                except queue.Empty:
+                    if not process.is_alive() and messages.empty():
+                        raise RuntimeError(f"the tracker process died (exit code {process.exitcode})") from None
+                    continue
+                if isinstance(item, TrajectorySnapshot):
+                    self._take(item)
+                    if item.final:
+                        break
+                elif isinstance(item, TrackingFailed):
+                    raise FrontendError(item.message)
+                else:
+                    self._put(item)
+        finally:
+            stop.set()
+            process.join(10)
+            if process.is_alive():
+                process.terminate()
         self.tracking_done.set()
         self._put(_END)
+
+    def _take(self, snapshot) -> None:
+        trajectory = snapshot.trajectory
+        with self._lock:
+            self._trajectory, self._frames = trajectory, len(trajectory.timestamps)
+            if snapshot.final:
+                self._seconds = snapshot.seconds
+        if snapshot.save:
+            write_tum(self.run_dir / "trajectory_tracking.txt", trajectory.timestamps, trajectory.world_from_cam,
+                      trajectory.lost)
+        if snapshot.final:
+            frames = len(trajectory.timestamps)
+            summary = {"tracking_frames": frames, "tracking_seconds": snapshot.seconds,
+                       "tracking_fps": frames / snapshot.seconds if snapshot.seconds > 0 else 0.0,
+                       "keyframes": int(trajectory.keyframe.sum()), "tracker": "own process"}
+            (self.run_dir / "runtime_tracking.json").write_text(json.dumps(summary, indent=2) + "\n")
 
     def _densify(self) -> None:
         while True:

@@ -34,7 +34,7 @@ def _pipeline(data, run_dir, fps=None):
 def test_training_runs_while_keyframes_stream_in(sequence40, tmp_path):
     from tracker.trajectory_io import read_tum
 
-    pipeline = _pipeline(sequence40, tmp_path, fps=15)  # a 15 Hz camera: the sequence lasts about 2.7 s
+    pipeline = _pipeline(sequence40, tmp_path, fps=10)  # a 10 Hz camera: the sequence lasts 4 s
     datamanager = pipeline.datamanager
     frontend = datamanager.frontend
     assert frontend is not None and datamanager.store.count >= 3 and not frontend.done.is_set()
@@ -54,7 +54,8 @@ def test_training_runs_while_keyframes_stream_in(sequence40, tmp_path):
         frozen_seen |= bool(in_window.any())
     datamanager.finish(60)
     assert frontend.done.is_set() and frontend.error is None
-    assert counts[0] < counts[-1] == datamanager.store.count  # keyframes arrived while training went on
+    assert counts[-1] == datamanager.store.count
+    assert min(counts) < counts[-1]  # keyframes arrived while training went on
     assert frozen_seen  # keyframes in the tracker's window were held at its poses meanwhile
     # once the stream ended, every keyframe but the gauge is refined
     pipeline.get_train_loss_dict(len(counts))

@@ -1,0 +1,85 @@
+"""The tracker in its own process: its many small tensor operations do not wait on the trainer's interpreter lock.
+
+`run_tracker` is the child's whole life: it reads the frames (as fast as it can or at a camera's rate), tracks them
+and puts typed messages on a queue: the tracker's events, `TrajectorySnapshot`s every PUBLISH_EVERY frames and at the
+end, and `TrackingFailed` if something stops it. Ctrl-C is the parent's to handle (the child ignores SIGINT and
+stops when the parent sets `stop`)."""
+
+from __future__ import annotations
+
+import signal
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+from tracker.config import TrackerConfig
+from tracker.tracker import Trajectory
+
+PUBLISH_EVERY = 10
+"""Frames between trajectory snapshots (what the viewer and the checkpoints see)."""
+SAVE_EVERY = 50
+"""Frames between rewrites of `trajectory_tracking.txt`."""
+
+
+@dataclass(frozen=True)
+class TrajectorySnapshot:
+    trajectory: Trajectory
+    """Every frame tracked so far."""
+    seconds: float
+    """Since tracking started."""
+    save: bool
+    """Whether the parent should rewrite trajectory_tracking.txt with it."""
+    final: bool = False
+    """The tracker has terminated: this is the finished trajectory."""
+
+
+@dataclass(frozen=True)
+class TrackingFailed:
+    message: str
+    """Names the frame or file and the problem."""
+
+
+def run_tracker(stream, config: TrackerConfig, run_dir: Path, fps: Optional[float], out, stop) -> None:
+    """Tracks `stream` (a `FrameStream` without open video handles) and reports on `out` (a multiprocessing queue)."""
+    import torch
+
+    from dataparsers.stream import DataError
+    from tracker.tracker import Tracker
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    torch.set_num_threads(1)  # small operations: threads would only fight the trainer's
+    tracker = Tracker(config, stream.intrinsics.as_array())
+    start = time.perf_counter()
+
+    def snapshot(save: bool, final: bool = False, trajectory: Optional[Trajectory] = None) -> None:
+        out.put(TrajectorySnapshot(trajectory or tracker.trajectory(), time.perf_counter() - start, save, final))
+
+    try:
+        for i, record in enumerate(stream.records):
+            if stop.is_set():
+                break
+            if fps:
+                delay = start + i / fps - time.perf_counter()
+                if delay > 0:
+                    time.sleep(delay)
+            try:
+                image = stream.image(i)
+            except DataError as err:
+                raise DataError(f"{err} (the poses before it are in {Path(run_dir) / 'trajectory_tracking.txt'})") \
+                    from None
+            for event in tracker(record.timestamp, image):
+                out.put(event)
+            if (i + 1) % PUBLISH_EVERY == 0:
+                snapshot(save=(i + 1) % SAVE_EVERY == 0)
+        trajectory, last = tracker.terminate()
+        for event in last:
+            out.put(event)
+        snapshot(save=True, final=True, trajectory=trajectory)
+    except BaseException as err:  # noqa: BLE001 - everything reaches the parent as a message
+        if tracker.timestamps:
+            try:
+                snapshot(save=True)  # keep what was tracked
+            except Exception:  # noqa: BLE001 - the failure itself is what must be reported
+                pass
+        out.put(TrackingFailed(str(err) or type(err).__name__))
