@@ -1,13 +1,14 @@
-"""The front end of mapping: the tracker and the dense-geometry stage, each in its own thread, feeding the store.
+"""The front end of mapping: the tracker (its own process) and the dense-geometry stage (a thread) feed the store.
 
     frames --(tracker process: Tracker(t, image))--> relay thread --> bounded queue of events
            --(dense thread: DenseStage)--> store
 
 The tracker runs in its own process (`tracking_process.py`: its small tensor operations would otherwise wait on the
 trainer's interpreter lock), reading frames as fast as it can (or at a sensor rate); the relay thread passes its
-events on and keeps `trajectory_tracking.txt` in the run directory up to date; the dense thread computes each keyframe's prior, inserts it in the `KeyframeStore`, writes
-it to the run directory and passes the window's pose updates on. A thread that fails records its error, closes the
-store (so a waiting trainer wakes up and raises it) and stops the other."""
+events on and keeps `trajectory_tracking.txt` in the run directory up to date; the dense thread computes each
+keyframe's prior, inserts it in the `KeyframeStore`, writes it to the run directory and passes the window's pose
+updates on. A thread that fails records its error, closes the store (so a waiting trainer wakes up and raises it)
+and stops the rest."""
 
 from __future__ import annotations
 
@@ -49,7 +50,7 @@ class TrackingStatus:
 
 
 class Frontend:
-    """Owns the two threads; the store stays the datamanager's."""
+    """Owns the tracker's process and the two threads; the store stays the datamanager's."""
 
     def __init__(self, stream, tracker_config: TrackerConfig, stage: DenseStage, store: KeyframeStore,
                  run_dir: Path, fps: Optional[float] = None, queue_size: int = 8):
@@ -68,8 +69,10 @@ class Frontend:
         self._process = None
         self.tracking_done = threading.Event()
         self.done = threading.Event()
-        self._threads = [threading.Thread(target=self._guard, args=(self._track,), name="nerfvo-tracking-relay", daemon=True),
-                         threading.Thread(target=self._guard, args=(self._densify,), name="nerfvo-dense", daemon=True)]
+        self._threads = [
+            threading.Thread(target=self._guard, args=(self._track,), name="nerfvo-tracking-relay", daemon=True),
+            threading.Thread(target=self._guard, args=(self._densify,), name="nerfvo-dense", daemon=True),
+        ]
 
     # ---- control -------------------------------------------------------------------------------------------------
 
@@ -79,7 +82,7 @@ class Frontend:
             thread.start()
 
     def stop(self) -> None:
-        """Asks both threads to stop after the frame / keyframe in hand."""
+        """Asks the tracker and both threads to stop after the frame / keyframe in hand."""
         self._stop.set()
 
     def join(self, timeout: Optional[float] = None) -> None:

@@ -91,7 +91,8 @@ class KeyframeStore:
         """Adds a keyframe in the next slot and returns the slot."""
         h, w = keyframe.image.shape[:2]
         if (h, w) != (self.height, self.width):
-            raise ValueError(f"keyframe {keyframe.frame_index}: image {w}x{h}, the store holds {self.width}x{self.height}")
+            raise ValueError(f"keyframe {keyframe.frame_index}: image {w}x{h}, the store holds "
+                             f"{self.width}x{self.height}")
         with self._changed:
             if keyframe.frame_index in self._slot_of:
                 raise ValueError(f"keyframe {keyframe.frame_index} is already in the store")

@@ -151,7 +151,8 @@ class LiveView(torch.nn.Module):
 
     def _draw_trajectory(self, datamanager) -> None:
         _, tracked = datamanager.tracked_every_frame()
-        if len(tracked) < 2 or len(tracked) == self._last_frames and datamanager.store.pose_version == self._last_version:
+        unchanged = len(tracked) == self._last_frames and datamanager.store.pose_version == self._last_version
+        if len(tracked) < 2 or unchanged:
             return
         self._last_frames, self._last_version = len(tracked), datamanager.store.pose_version
         finite = np.all(np.isfinite(tracked.reshape(len(tracked), -1)), axis=1)

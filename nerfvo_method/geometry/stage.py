@@ -88,7 +88,8 @@ class DenseStage:
                 self._omnidata = self._omnidata_factory()  # loaded once, when the first prior is computed
             omnidata = self._omnidata
         view = self.view(k)
-        if backend in ("mvs", "omnidata", "sparse") and not (np.isfinite(view.patch_depth) & (view.patch_depth > 0)).any():
+        has_depth = (np.isfinite(view.patch_depth) & (view.patch_depth > 0)).any()
+        if backend in ("mvs", "omnidata", "sparse") and not has_depth:
             LOGGER.warning("keyframe %d: no patch has a depth to align to; no %s prior", k, backend)
             return None
         if backend == "mvs" and not neighbours:
