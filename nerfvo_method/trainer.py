@@ -98,6 +98,10 @@ class NerfVOTrainer(Trainer):
                 super()._init_viewer_state()
             finally:
                 config.max_num_display_images = shown
+            # nerfstudio then moves its training-camera frustums after each render, and with none drawn it indexes
+            # the camera optimizer with an empty float tensor (an IndexError once a browser is connected); the live
+            # view moves the keyframes' frustums instead.
+            self.viewer_state.update_camera_poses = lambda: None
         else:
             super()._init_viewer_state()
 

@@ -96,6 +96,9 @@ def test_streamed_keyframes_appear_in_the_viewer(sequence40, tmp_path):
     finally:
         browser.kill()
     assert not errors, errors
+    # nerfstudio's move of its own training-camera frustums, called after renders while a browser is connected, must
+    # not trip over there being none (it indexed the camera optimizer with an empty float tensor: an IndexError)
+    trainer.viewer_state.update_camera_poses()
     store = trainer.pipeline.datamanager.store
     frustums = _frustums(server)
     assert len(frustums) == store.count >= 3
