@@ -25,11 +25,14 @@ def _keyframe(index: int, x: float = 0.0) -> Keyframe:
 def test_store_grows_and_takes_pose_overwrites_while_rays_are_sampled():
     store = KeyframeStore(capacity=40, height=H, width=W)
     done = threading.Event()
+    sampled = threading.Event()  # the producer waits for one sample after each insertion: the two interleave
     errors = []
 
     def produce():
         try:
             for i in range(30):
+                sampled.wait(timeout=5)
+                sampled.clear()
                 store.insert(_keyframe(i))
                 # the window: the last three keyframes, moved by the tracker
                 window = list(range(max(0, i - 2), i + 1))
@@ -43,6 +46,7 @@ def test_store_grows_and_takes_pose_overwrites_while_rays_are_sampled():
     generator = torch.Generator().manual_seed(0)
     thread = threading.Thread(target=produce)
     assert store.wait_for(1, timeout=0) is False
+    sampled.set()
     thread.start()
     assert store.wait_for(1, timeout=10)
     seen_counts = []
@@ -50,6 +54,7 @@ def test_store_grows_and_takes_pose_overwrites_while_rays_are_sampled():
         count = store.count
         sample = store.sample(64, generator)
         seen_counts.append(count)
+        sampled.set()
         # each ray's colour is its slot's (slot i holds keyframe i), and only active slots are drawn
         assert torch.all(sample.rgb * 255 == sample.slot[:, None].float())
         assert int(sample.slot.max()) < store.count
