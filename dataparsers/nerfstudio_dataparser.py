@@ -82,6 +82,7 @@ class NerfVODataParser(DataParser):
 
     config: NerfVODataParserConfig
     _mode: Optional[str] = None
+    _replayed: Optional[tuple] = None
 
     def backend(self) -> str:
         if self.config.dense_prior != "auto":
@@ -148,8 +149,11 @@ class NerfVODataParser(DataParser):
         return poses, np.flatnonzero(valid), extent
 
     def _replay(self, stream: FrameStream):
+        """The run's keyframes and scene transform, read once (both splits use them)."""
         from nerfvo_method.keyframe_files import read_keyframes
 
+        if self._replayed is not None:
+            return self._replayed
         run_dir = self.config.run_dir
         try:
             keyframes = read_keyframes(run_dir)
@@ -158,7 +162,8 @@ class NerfVODataParser(DataParser):
             raise DataError(f"{run_dir}: cannot replay the run ({err})") from None
         if not keyframes:
             raise DataError(f"{run_dir / 'keyframes.txt'}: no keyframes")
-        return keyframes, transform
+        self._replayed = keyframes, transform
+        return self._replayed
 
     def _generate_dataparser_outputs(self, split: str = "train", **kwargs) -> DataparserOutputs:
         stream = self.config.open()

@@ -7,7 +7,6 @@ at once."""
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, Iterator, Optional, Tuple, Type
@@ -26,8 +25,6 @@ from nerfvo_method.conventions import opencv_to_nerfstudio
 from nerfvo_method.dataset import FrameStreamDataset
 from nerfvo_method.keyframe_store import Keyframe, KeyframeStore, StoreClosed
 from nerfvo_method.scene_transform import SCENE_TRANSFORM, SceneTransform
-
-LOGGER = logging.getLogger("nerfvo.datamanager")
 
 
 @dataclass
@@ -79,7 +76,7 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
 
     def setup_eval(self) -> None:
         self.eval_ray_generator = self.train_ray_generator
-        self.fixed_indices_eval_dataloader = _StoreImages(self, every=self.dataparser.config.eval_every)
+        self.fixed_indices_eval_dataloader = _StoreImages(self)
         self.eval_dataloader = self.fixed_indices_eval_dataloader
 
     def _fill_from_ground_truth(self) -> None:
@@ -241,8 +238,8 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
 class _StoreImages:
     """Whole keyframe images for evaluation, as nerfstudio's eval dataloaders yield them: (camera, batch)."""
 
-    def __init__(self, datamanager: NerfVODataManager, every: int):
-        self.datamanager, self.every = datamanager, every
+    def __init__(self, datamanager: NerfVODataManager):
+        self.datamanager = datamanager
 
     def item(self, slot: int) -> Tuple[Cameras, Dict]:
         camera = self.datamanager.keyframe_cameras()[slot : slot + 1]

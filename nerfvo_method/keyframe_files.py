@@ -17,17 +17,16 @@ import numpy as np
 
 from nerfvo_method.geometry.priors import DensePrior
 from nerfvo_method.keyframe_store import Keyframe
-from tracker.trajectory_io import rotation_to_quaternion_xyzw
+from tracker.trajectory_io import pose_fields, poses_from_fields
 
 HEADER = "# slot stream_position timestamp tx ty tz qx qy qz qw"
 
 
 def write_pose_table(path: Path, frame_index: np.ndarray, timestamps: np.ndarray, world_from_cam: np.ndarray) -> None:
     """One line per slot (see the module's docstring), written atomically."""
-    q = rotation_to_quaternion_xyzw(world_from_cam[:, :3, :3]) if len(world_from_cam) else np.zeros((0, 4))
     lines = [HEADER] + [
-        f"{slot} {k} {t:.6f} " + " ".join(f"{v:.9f}" for v in (*T[:3, 3], *quat))
-        for slot, (k, t, T, quat) in enumerate(zip(frame_index, timestamps, world_from_cam, q))
+        f"{slot} {k} {t:.6f} " + " ".join(f"{v:.9f}" for v in fields)
+        for slot, (k, t, fields) in enumerate(zip(frame_index, timestamps, pose_fields(world_from_cam)))
     ]
     tmp = path.with_suffix(".tmp")
     tmp.write_text("\n".join(lines) + "\n")
@@ -36,15 +35,10 @@ def write_pose_table(path: Path, frame_index: np.ndarray, timestamps: np.ndarray
 
 def read_pose_table(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(K,) stream positions, (K,) timestamps, (K, 4, 4) poses of a table written by `write_pose_table`."""
-    from scipy.spatial.transform import Rotation
-
     rows = np.loadtxt(path, comments="#", ndmin=2)
     if rows.shape[1] != 10 or not np.array_equal(rows[:, 0], np.arange(len(rows))):
         raise ValueError(f"{path}: not a keyframe table ({HEADER[2:]})")
-    poses = np.tile(np.eye(4), (len(rows), 1, 1))
-    poses[:, :3, :3] = Rotation.from_quat(rows[:, 6:10]).as_matrix()
-    poses[:, :3, 3] = rows[:, 3:6]
-    return rows[:, 1].astype(np.int64), rows[:, 2], poses
+    return rows[:, 1].astype(np.int64), rows[:, 2], poses_from_fields(rows[:, 3:10])
 
 
 class KeyframeWriter:

@@ -7,7 +7,7 @@ still optimises while the trainer samples rays from the active slots."""
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Optional, Sequence
 
 import numpy as np
@@ -76,6 +76,8 @@ class KeyframeStore:
         self.timestamps = np.full(capacity, np.nan)
         self.in_window = np.zeros(capacity, bool)
         self.keyframes: list[Keyframe] = []
+        """What each slot was inserted with, its image a view of the buffer and its prior left in the buffers (so
+        that nothing is held twice)."""
         self.pose_version = 0
         """Incremented whenever a pose changes (readers re-sync their cameras when it moves)."""
         self.finished = False
@@ -115,7 +117,7 @@ class KeyframeStore:
             self.frame_index[slot] = keyframe.frame_index
             self.timestamps[slot] = keyframe.timestamp
             self.in_window[slot] = in_window
-            self.keyframes.append(keyframe)
+            self.keyframes.append(replace(keyframe, image=self.images[slot].numpy(), prior=None))
             self._slot_of[keyframe.frame_index] = slot
             self._count = slot + 1
             self.pose_version += 1

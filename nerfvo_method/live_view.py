@@ -16,6 +16,7 @@ import torch
 from nerfstudio.viewer.viewer_elements import ViewerControl, ViewerText
 
 from nerfvo_method.conventions import opencv_to_nerfstudio
+from nerfvo_method.geometry.normals import backproject_points
 
 if TYPE_CHECKING:
     from nerfvo_method.pipeline import NerfVOPipeline
@@ -106,7 +107,7 @@ class LiveView(torch.nn.Module):
 
         datamanager = pipeline.datamanager
         nerf = opencv_to_nerfstudio(datamanager.scene_transform.poses_to_nerf(pipeline.refined_world_from_cam()))
-        fx, fy, cx, cy = datamanager.store.keyframes[0].intrinsics
+        fy = datamanager.store.keyframes[0].intrinsics[1]
         h, w = datamanager.store.height, datamanager.store.width
         for slot in range(count):
             # nerfstudio's frustums look down -z; viser's down +z: turn about x by pi, as nerfstudio's viewer does
@@ -136,10 +137,9 @@ class LiveView(torch.nn.Module):
             if not keep.any():
                 continue
             uv, depth = uv[keep], depth[keep]
-            fx, fy, cx, cy = keyframe.intrinsics
-            cam = np.stack([(uv[:, 0] - cx) / fx * depth, (uv[:, 1] - cy) / fy * depth, depth], 1)
+            cam = backproject_points(uv, depth, keyframe.intrinsics)
             world = cam @ keyframe.world_from_cam[:3, :3].T + keyframe.world_from_cam[:3, 3]
-            points.append((transform.scale * (world @ transform.rotation.T + transform.translation)).astype(np.float32))
+            points.append(transform.points_to_nerf(world).astype(np.float32))
             h, w = keyframe.image.shape[:2]
             px = np.clip(np.round(uv).astype(int), 0, [w - 1, h - 1])
             colors.append(keyframe.image[px[:, 1], px[:, 0]])

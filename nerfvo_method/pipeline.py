@@ -71,15 +71,15 @@ class NerfVOPipeline(VanillaPipeline):
         transform = self.datamanager.scene_transform
         return transform.poses_from_nerf(nerfstudio_to_opencv(np.stack(poses)))
 
-    def refined_every_frame(self) -> tuple[np.ndarray, np.ndarray]:
+    def refined_every_frame(self, refined: Optional[np.ndarray] = None) -> tuple[np.ndarray, np.ndarray]:
         """(N,) timestamps and (N, 4, 4) camera-to-world in the tracker's world of every frame tracked so far: the
-        refined keyframe poses, and each other frame placed on its nearest keyframe by its tracked relative pose
-        (NaN where the source poses have gaps)."""
+        refined keyframe poses (`refined_world_from_cam()` unless given), and each other frame placed on its nearest
+        keyframe by its tracked relative pose (NaN where the source poses have gaps)."""
         from nerfvo_method.trajectory import place_frames
 
         timestamps, tracked = self.datamanager.tracked_every_frame()
         keyframes = self.datamanager.keyframe_positions()
-        refined = self.refined_world_from_cam()
+        refined = self.refined_world_from_cam() if refined is None else refined
         inside = keyframes < len(tracked)
         return timestamps, place_frames(tracked, keyframes[inside], refined[inside])
 
@@ -91,10 +91,10 @@ class NerfVOPipeline(VanillaPipeline):
 
         if len(self.datamanager.tracked_every_frame()[0]) == 0:
             return  # the tracker has published nothing yet
-        timestamps, placed = self.refined_every_frame()
+        refined = self.refined_world_from_cam()
+        timestamps, placed = self.refined_every_frame(refined)
         valid = np.all(np.isfinite(placed.reshape(len(placed), -1)), axis=1)  # ground truth may have gaps
         write_tum(run_dir / "trajectory_refined.txt", timestamps[valid], placed[valid])
         store = self.datamanager.store
-        k = store.count
-        write_pose_table(run_dir / "keyframes_refined.txt", store.frame_index[:k], store.timestamps[:k],
-                         self.refined_world_from_cam())
+        k = len(refined)
+        write_pose_table(run_dir / "keyframes_refined.txt", store.frame_index[:k], store.timestamps[:k], refined)

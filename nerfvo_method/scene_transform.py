@@ -33,7 +33,7 @@ class SceneTransform:
         """(N, 4, 4) camera-to-world in the source world -> camera-to-world (rigid) in the NeRF's world."""
         out = np.array(world_from_cam, dtype=np.float64, copy=True)
         out[..., :3, :3] = self.rotation @ out[..., :3, :3]
-        out[..., :3, 3] = self.scale * (out[..., :3, 3] @ self.rotation.T + self.translation)
+        out[..., :3, 3] = self.points_to_nerf(out[..., :3, 3])
         return out
 
     def poses_from_nerf(self, nerf_from_cam: np.ndarray) -> np.ndarray:
@@ -42,6 +42,10 @@ class SceneTransform:
         out[..., :3, :3] = self.rotation.T @ out[..., :3, :3]
         out[..., :3, 3] = (out[..., :3, 3] / self.scale - self.translation) @ self.rotation
         return out
+
+    def points_to_nerf(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) points in the source world -> the NeRF's world."""
+        return self.scale * (points @ self.rotation.T + self.translation)
 
     def points_from_nerf(self, points: np.ndarray) -> np.ndarray:
         """(N, 3) points in the NeRF's world -> the source world (for meshes)."""

@@ -16,18 +16,34 @@ def rotation_to_quaternion_xyzw(R: np.ndarray) -> np.ndarray:
     return q * np.where(q[:, 3:] < 0, -1.0, 1.0)
 
 
+def pose_fields(world_from_cam: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) camera-to-world -> (N, 7) TUM fields tx ty tz qx qy qz qw."""
+    q = rotation_to_quaternion_xyzw(world_from_cam[:, :3, :3]) if len(world_from_cam) else np.zeros((0, 4))
+    return np.concatenate([world_from_cam[:, :3, 3], q], axis=1)
+
+
+def poses_from_fields(fields: np.ndarray) -> np.ndarray:
+    """Inverse of `pose_fields`: (N, 7) tx ty tz qx qy qz qw -> (N, 4, 4)."""
+    from scipy.spatial.transform import Rotation
+
+    poses = np.tile(np.eye(4), (len(fields), 1, 1))
+    if len(fields):
+        poses[:, :3, :3] = Rotation.from_quat(fields[:, 3:7]).as_matrix()
+        poses[:, :3, 3] = fields[:, :3]
+    return poses
+
+
 def write_tum(path: Path, timestamps: np.ndarray, world_from_cam: np.ndarray,
               lost: Optional[np.ndarray] = None) -> None:
     """TUM format: `timestamp tx ty tz qx qy qz qw` per line, camera-to-world. Lost frames are listed in a comment
     line at the top (readers of the format skip '#' lines)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    q = rotation_to_quaternion_xyzw(world_from_cam[:, :3, :3]) if len(world_from_cam) else np.zeros((0, 4))
     lines = []
     if lost is not None and lost.any():
         lines.append("# tracking lost (poses coasted) at timestamps: " + " ".join(f"{t:.6f}" for t in timestamps[lost]))
-    for t, T, quat in zip(timestamps, world_from_cam, q):
-        lines.append(f"{t:.6f} " + " ".join(f"{v:.9f}" for v in (*T[:3, 3], *quat)))
+    for t, fields in zip(timestamps, pose_fields(world_from_cam)):
+        lines.append(f"{t:.6f} " + " ".join(f"{v:.9f}" for v in fields))
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text("\n".join(lines) + ("\n" if lines else ""))
     tmp.replace(path)
@@ -35,17 +51,12 @@ def write_tum(path: Path, timestamps: np.ndarray, world_from_cam: np.ndarray,
 
 def read_tum(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """(N,) timestamps and (N, 4, 4) camera-to-world of a TUM file ('#' lines skipped)."""
-    from scipy.spatial.transform import Rotation
-
     rows = np.loadtxt(path, comments="#", ndmin=2)
     if rows.size == 0:
         return np.zeros(0), np.zeros((0, 4, 4))
     if rows.shape[1] != 8:
         raise ValueError(f"{path}: expected 8 columns (timestamp tx ty tz qx qy qz qw), got {rows.shape[1]}")
-    poses = np.tile(np.eye(4), (len(rows), 1, 1))
-    poses[:, :3, :3] = Rotation.from_quat(rows[:, 4:8]).as_matrix()
-    poses[:, :3, 3] = rows[:, 1:4]
-    return rows[:, 0], poses
+    return rows[:, 0], poses_from_fields(rows[:, 1:8])
 
 
 def ate_rmse(estimate_world_from_cam: np.ndarray, gt_world_from_cam: np.ndarray, timestamps: np.ndarray,

@@ -67,7 +67,7 @@ def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None
         raise SystemExit(f"nerfvo-eval: {run_dir / 'trajectory_tracking.txt'} has {len(tracked)} poses for "
                          f"{len(stream)} frames (an interrupted run?)")
     refined_keyframes = pipeline.refined_world_from_cam()
-    _, refined = pipeline.refined_every_frame()
+    _, refined = pipeline.refined_every_frame(refined_keyframes)
 
     # ---- trajectory -----------------------------------------------------------------------------------------
     scores: dict[str, ATE] = {

@@ -6,12 +6,18 @@ import numpy as np
 from jaxtyping import Float
 
 
+def backproject_points(uv: Float[np.ndarray, "... 2"], depth: Float[np.ndarray, "..."],
+                       intrinsics: np.ndarray) -> Float[np.ndarray, "... 3"]:
+    """Camera-frame points of pixels (u, v) at z-depths (intrinsics fx fy cx cy)."""
+    fx, fy, cx, cy = intrinsics
+    return np.stack([(uv[..., 0] - cx) / fx * depth, (uv[..., 1] - cy) / fy * depth, depth], -1)
+
+
 def backproject(depth: Float[np.ndarray, "H W"], intrinsics: np.ndarray) -> Float[np.ndarray, "H W 3"]:
     """Camera-frame points of every pixel (z-depth, intrinsics fx fy cx cy)."""
-    fx, fy, cx, cy = intrinsics
     h, w = depth.shape
     v, u = np.mgrid[0:h, 0:w].astype(np.float64)
-    return np.stack([(u - cx) / fx * depth, (v - cy) / fy * depth, depth], -1)
+    return backproject_points(np.stack([u, v], -1), depth, intrinsics)
 
 
 def normals_from_depth(depth: Float[np.ndarray, "H W"], intrinsics: np.ndarray, max_jump: float = 0.1,
