@@ -92,15 +92,25 @@ def test_a_run_directory_replays_into_the_same_store(sequence40, tmp_path):
     assert pipeline.model.num_train_data == 40 == _pipeline(sequence40, tmp_path).model.num_train_data
 
 
-def test_a_frame_that_fails_mid_stream_stops_training_with_its_error(sequence40, tmp_path):
+def test_a_frame_that_fails_mid_stream_stops_training_with_its_error(sequence40, tmp_path, monkeypatch):
+    from dataparsers.nerfstudio_dataparser import NerfVODataParserConfig
+    from gated_stream import GatedStream
     from nerfvo_method.frontend import FrontendError
     from tracker.trajectory_io import read_tum
 
     seq = tmp_path / "seq"
     shutil.copytree(sequence40, seq)
     (seq / "results" / "frame000030.jpg").write_bytes(b"not a jpeg")
-    pipeline = _pipeline(seq, tmp_path / "run", fps=20)
+    # the tracker holds frame 30 until mapping has started, so the failure comes mid-stream whatever the load
+    gate = tmp_path / "gate"
+    opened = NerfVODataParserConfig.open
+    monkeypatch.setattr(NerfVODataParserConfig, "open",
+                        lambda self: GatedStream(**vars(opened(self)), gate_index=30, gate=gate))
+    pipeline = _pipeline(seq, tmp_path / "run")
+    assert pipeline.datamanager.store.count >= 3  # mapping has its first keyframes; the tracker waits at frame 30
     pipeline.train()
+    pipeline.get_train_loss_dict(0)
+    gate.touch()
     with pytest.raises(FrontendError, match="frame000030.jpg"):
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
