@@ -217,15 +217,22 @@ class Tracker:
 
     # ---- edges ----------------------------------------------------------------------------------------------------
 
-    def _measure(self, src: int, dst: int) -> int:
-        """Adds the edges from the patches of slot src into slot dst; returns how many got weight."""
+    def _reprojections(self, pairs: list[tuple[int, int]]) -> np.ndarray:
+        """(len(pairs), M, 2): the current reprojections of the patches of each pair's source slot into its target
+        slot, in one batched transfer."""
+        M = self.config.patches_per_frame
+        src = torch.tensor([a for a, _ in pairs]).repeat_interleave(M)
+        dst = torch.tensor([b for _, b in pairs]).repeat_interleave(M)
+        patch = torch.arange(M).repeat(len(pairs))
+        guess, _, _ = transfer(self.cam_from_world[src], self.cam_from_world[dst], self.uv[src, patch],
+                               self.inv_depth[src, patch], self.intrinsics)
+        return guess.numpy().reshape(len(pairs), M, 2)
+
+    def _measure(self, src: int, dst: int, guess: np.ndarray) -> int:
+        """Adds the edges from the patches of slot src into slot dst (guess: their current reprojections);
+        returns how many got weight."""
         uv = self.uv[src]
-        guess, _, _ = transfer(
-            self.cam_from_world[src].expand(len(uv), 4, 4), self.cam_from_world[dst].expand(len(uv), 4, 4),
-            uv, self.inv_depth[src], self.intrinsics,
-        )
-        guess_np = guess.numpy()
-        delta, weight = self.operator.correct(self.images[src], self.images[dst], uv.numpy(), guess_np)
+        delta, weight = self.operator.correct(self.images[src], self.images[dst], uv.numpy(), guess)
         m = len(uv)
         e = self.num_edges
         if e + m > len(self.edge_src):
@@ -233,18 +240,21 @@ class Tracker:
         self.edge_src[e : e + m] = self.frame_index[src]
         self.edge_patch[e : e + m] = np.arange(m)
         self.edge_dst[e : e + m] = self.frame_index[dst]
-        self.edge_target[e : e + m] = guess_np + delta
+        self.edge_target[e : e + m] = guess + delta
         self.edge_weight[e : e + m] = weight
         self.num_edges += m
         return int((weight[:, 0] > 0).sum())
 
     def _add_edges(self, new: int) -> int:
-        good = 0
+        pairs = []
         for slot in range(max(0, new - self.config.patch_lifetime), new):
-            good += self._measure(slot, new)
+            pairs.append((slot, new))
             if slot >= new - self.config.backward_edges:
-                good += self._measure(new, slot)
-        return good
+                pairs.append((new, slot))
+        if not pairs:
+            return 0
+        guesses = self._reprojections(pairs)
+        return sum(self._measure(a, b, g) for (a, b), g in zip(pairs, guesses))
 
     def _remove_edges(self, keep: np.ndarray) -> None:
         count = int(keep.sum())
