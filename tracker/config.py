@@ -24,8 +24,9 @@ class TrackerConfig:
     """Poses of the last frames that bundle adjustment optimises; older ones are fixed."""
     keyframe_index: int = 4
     """The frame this many back is tested for removal."""
-    keyframe_threshold: float = 15.0
-    """Mean flow (pixels at 1/4 of the input resolution, as DPVO's) below which that frame is removed."""
+    keyframe_threshold: float = 8.0
+    """Mean flow (pixels at 1/4 of the input resolution, as DPVO's) below which that frame is removed. 8 is NeRF-VO's
+    value for Replica and 7-Scenes at 320x240 (DPVO's default, 15, is NeRF-VO's for TUM)."""
     backward_edges: int = 13
     """The new frame's patches connect to this many previous frames (DPVO: the whole lifetime). Old patches always
     connect to the new frame."""
