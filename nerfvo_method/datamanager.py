@@ -48,6 +48,7 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
     store: KeyframeStore
     frontend = None
     _reported = False
+    _finished_trajectory: Optional[Tuple[np.ndarray, np.ndarray]] = None
 
     # ---- setup ---------------------------------------------------------------------------------------------------
 
@@ -209,9 +210,11 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
             if trajectory is None:  # nothing published yet
                 return np.zeros(0), np.zeros((0, 4, 4))
             return trajectory.timestamps, trajectory.world_from_cam
-        from tracker.trajectory_io import read_tum
+        if self._finished_trajectory is None:  # a finished run's: read once
+            from tracker.trajectory_io import read_tum
 
-        return read_tum(Path(self.dataparser.config.run_dir) / "trajectory_tracking.txt")
+            self._finished_trajectory = read_tum(Path(self.dataparser.config.run_dir) / "trajectory_tracking.txt")
+        return self._finished_trajectory
 
     def keyframe_positions(self) -> np.ndarray:
         """(K,) stream positions of the active keyframes, in slot order."""

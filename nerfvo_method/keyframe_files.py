@@ -17,7 +17,7 @@ import numpy as np
 
 from nerfvo_method.geometry.priors import DensePrior
 from nerfvo_method.keyframe_store import Keyframe
-from tracker.trajectory_io import pose_fields, poses_from_fields
+from tracker.trajectory_io import pose_fields, poses_from_fields, write_lines_atomically
 
 HEADER = "# slot stream_position timestamp tx ty tz qx qy qz qw"
 
@@ -28,9 +28,7 @@ def write_pose_table(path: Path, frame_index: np.ndarray, timestamps: np.ndarray
         f"{slot} {k} {t:.6f} " + " ".join(f"{v:.9f}" for v in fields)
         for slot, (k, t, fields) in enumerate(zip(frame_index, timestamps, pose_fields(world_from_cam)))
     ]
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(path)
+    write_lines_atomically(path, lines)
 
 
 def read_pose_table(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

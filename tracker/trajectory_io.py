@@ -44,6 +44,12 @@ def write_tum(path: Path, timestamps: np.ndarray, world_from_cam: np.ndarray,
         lines.append("# tracking lost (poses coasted) at timestamps: " + " ".join(f"{t:.6f}" for t in timestamps[lost]))
     for t, fields in zip(timestamps, pose_fields(world_from_cam)):
         lines.append(f"{t:.6f} " + " ".join(f"{v:.9f}" for v in fields))
+    write_lines_atomically(path, lines)
+
+
+def write_lines_atomically(path: Path, lines: list[str]) -> None:
+    """Writes the lines to a temporary file beside `path`, then renames it: a reader never sees half a file."""
+    path = Path(path)
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text("\n".join(lines) + ("\n" if lines else ""))
     tmp.replace(path)
