@@ -42,7 +42,10 @@ def test_training_runs_while_keyframes_stream_in(sequence40, tmp_path):
     optimizer = torch.optim.Adam(pipeline.parameters(), lr=1e-3)
     counts, frozen_seen = [], False
     deadline = time.monotonic() + 120
-    while (not frontend.done.is_set() or len(counts) < 5) and time.monotonic() < deadline:
+    while time.monotonic() < deadline:
+        # (done is read before the iteration: the stream's last keyframes are inserted just before it is set, so
+        # only an iteration that starts after it is sure to count them all)
+        finished = frontend.done.is_set()
         _, losses, _ = pipeline.get_train_loss_dict(len(counts))
         optimizer.zero_grad()
         sum(losses.values()).backward()
@@ -52,6 +55,8 @@ def test_training_runs_while_keyframes_stream_in(sequence40, tmp_path):
         trainable = pipeline.model.trainable_cameras[: len(in_window)]
         assert not trainable[0] and not torch.any(trainable & torch.from_numpy(in_window))
         frozen_seen |= bool(in_window.any())
+        if finished and len(counts) >= 5:
+            break
     datamanager.finish(60)
     assert frontend.done.is_set() and frontend.error is None
     assert counts[-1] == datamanager.store.count
