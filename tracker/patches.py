@@ -1,4 +1,5 @@
-"""Patch selection: random centres, or biased to image gradient (3M candidates, keep the best M)."""
+"""Patch selection: random centres, or biased to image gradient (3M candidates, keep the best M), passing over
+candidates whose neighbourhood is an edge or stripes (where Lucas-Kanade cannot measure the motion along them)."""
 
 from __future__ import annotations
 
@@ -13,9 +14,24 @@ def gradient_magnitude(grey: np.ndarray) -> np.ndarray:
     return cv2.magnitude(gx, gy)
 
 
+def texture_isotropy(grey: np.ndarray, window: int) -> np.ndarray:
+    """(H, W) float32 -> (H, W) in [0, 1]: the smaller over the larger eigenvalue of the structure tensor averaged
+    over a window x window neighbourhood: 0 for an edge or stripes (the aperture problem: a patch there slides along
+    them), 1 for texture that varies equally in every direction."""
+    gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3)
+    xx, yy, xy = (cv2.boxFilter(a, cv2.CV_32F, (window, window)) for a in (gx * gx, gy * gy, gx * gy))
+    trace = xx + yy
+    root = np.sqrt(np.maximum((xx - yy) ** 2 + 4 * xy * xy, 0))
+    return (trace - root) / np.maximum(trace + root, 1e-6)
+
+
 def select_patches(grey: np.ndarray, count: int, rng: np.random.Generator, mode: str = "gradient",
-                   margin: int = 8) -> np.ndarray:
-    """(H, W) float32 image -> (count, 2) float pixel centres (u, v), at least `margin` from the border."""
+                   margin: int = 8, min_isotropy: float = 0.0, window: int = 15) -> np.ndarray:
+    """(H, W) float32 image -> (count, 2) float pixel centres (u, v), at least `margin` from the border.
+
+    'gradient': of 3 x count random candidates, those with the largest (3x3-smoothed) gradient magnitude, taking
+    first the candidates whose `texture_isotropy` over `window` is at least `min_isotropy`."""
     h, w = grey.shape
     margin = min(margin, (min(h, w) - 2) // 2)
     candidates = count * 3 if mode == "gradient" else count
@@ -23,7 +39,8 @@ def select_patches(grey: np.ndarray, count: int, rng: np.random.Generator, mode:
     v = rng.integers(margin, h - margin, candidates)
     if mode == "gradient":
         score = cv2.GaussianBlur(gradient_magnitude(grey), (3, 3), 0)[v, u]
-        keep = np.argsort(-score, kind="stable")[:count]
+        aperture = texture_isotropy(grey, window)[v, u] < min_isotropy if min_isotropy > 0 else np.zeros(len(u), bool)
+        keep = np.lexsort((-score, aperture))[:count]  # textured candidates first, each group by gradient
         u, v = u[keep], v[keep]
     return np.stack([u, v], 1).astype(np.float64)
 

@@ -201,7 +201,8 @@ class Tracker:
             self.cam_from_world[slot] = self._motion_model(slot)
         grey = frame.grey.astype(np.float32)
         self.uv[slot] = torch.from_numpy(
-            select_patches(grey, self.config.patches_per_frame, self.rng, self.config.patch_selection)
+            select_patches(grey, self.config.patches_per_frame, self.rng, self.config.patch_selection,
+                           min_isotropy=self.config.min_texture_isotropy, window=self.config.klt_window)
         )
         if self.initialized and slot >= 1:
             recent = self.inv_depth[max(0, slot - 3) : slot]
