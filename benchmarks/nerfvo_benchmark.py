@@ -6,9 +6,11 @@
 
 Sequences: `synthetic-seedN` (generated 300-frame rooms, cached in data/bench) and `7scenes` (the frames in
 ../shared/data, 320x240), or a path. Variants (see VARIANTS): the defaults, no dense depth (patch depths only), no
-normal loss, each depth alignment, ground-truth depth priors instead of stereo, and nerfacto on ground-truth poses
-without NeRF-VO's losses. COLMAP + nerfacto is not wired in yet (`benchmarks/track_benchmark.py --colmap` has COLMAP's
-trajectories).
+normal loss, each depth alignment, ground-truth depth priors instead of stereo; and the peers: nerfacto on
+ground-truth poses without NeRF-VO's losses (an upper bound), and COLMAP + nerfacto (COLMAP's trajectory of the same
+frames, run once per sequence and cached under OUT/colmap, then nerfacto on its registered frames at its poses:
+`--pose-source file`; needs pycolmap, `.venv/bin/pip install -e '.[bench]'`). For the peers the "ATE track" column
+is the ATE of the poses they were given (ground truth: 0; COLMAP: COLMAP's).
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ import sys
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks.colmap_peer
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -37,6 +41,8 @@ VARIANTS = {
     "gt-depth-prior": [PARSER + "dense-prior", "ground-truth"],
     "nerfacto-gt-poses": [PARSER + "pose-source", "ground-truth", PARSER + "dense-prior", "none",
                           "--pipeline.model.depth-loss-mult", "0", "--pipeline.model.normal-loss-mult", "0"],
+    "colmap-nerfacto": [PARSER + "pose-source", "file", PARSER + "dense-prior", "none",
+                        "--pipeline.model.depth-loss-mult", "0", "--pipeline.model.normal-loss-mult", "0"],
 }
 
 COLUMNS = [  # (header, path into metrics.json, scale, format)
@@ -65,12 +71,39 @@ def resolve_sequence(name: str, cache: Path) -> Path:
     return Path(name)
 
 
+def frame_size(data: Path):
+    """The (width, height) the benchmark reads a sequence at (7-Scenes at 320x240, as the paper), or None."""
+    return (320, 240) if data.name.startswith("7scenes") else None
+
+
+def colmap_trajectory(data: Path, out: Path) -> Path:
+    """COLMAP's trajectory of the frames nerfvo reads (TUM, registered frames only), cached in OUT/colmap."""
+    path = out / "colmap" / f"{data.name}.txt"
+    if not path.is_file():
+        from benchmarks.colmap_peer import run_colmap
+        from dataparsers.detect import open_stream
+        from tracker.trajectory_io import write_tum
+
+        stream = open_stream(data, resize=frame_size(data))
+        print(f"{data.name}: running COLMAP on {len(stream)} frames", flush=True)
+        registered, poses, seconds = run_colmap(stream)
+        write_tum(path, stream.timestamps[registered], poses[registered])
+        path.with_suffix(".json").write_text(json.dumps(
+            {"frames": len(stream), "registered": int(registered.sum()), "seconds": seconds}))
+    info = json.loads(path.with_suffix(".json").read_text())
+    print(f"{data.name}: COLMAP registered {info['registered']}/{info['frames']} frames in {info['seconds']:.0f} s",
+          flush=True)
+    return path
+
+
 def run_one(data: Path, variant: str, seed: int, args, out: Path) -> dict:
     run_root = out / "runs"
     name = f"{data.name}-{variant}-s{seed}"
     extra = list(VARIANTS[variant])
-    if data.name.startswith("7scenes"):
-        extra += [PARSER + "resize", "320", "240"]
+    if variant == "colmap-nerfacto":
+        extra += [PARSER + "poses-file", str(colmap_trajectory(data, out))]
+    if frame_size(data) is not None:
+        extra += [PARSER + "resize", *map(str, frame_size(data))]
     train = [str(BIN / "ns-train"), "nerfvo", "--data", str(data), "--output-dir", str(run_root),
              "--experiment-name", name, "--timestamp", "run", "--max-num-iterations", str(args.iterations),
              "--vis", "tensorboard", "--machine.seed", str(seed), "--steps-per-eval-image", "1000000",

@@ -43,9 +43,13 @@ class NerfVODataParserConfig(DataParserConfig):
     beside the frames."""
     eval_every: int = 10
     """Every eval_every-th frame (keyframe) forms the evaluation split (a SLAM sequence has no held-out set)."""
-    pose_source: Literal["tracker", "ground-truth"] = "tracker"
+    pose_source: Literal["tracker", "ground-truth", "file"] = "tracker"
     """'tracker': the keyframes and poses of the project's tracker (never the dataset's ground truth);
-    'ground-truth': every frame at its ground-truth pose (an oracle, for upper bounds and tests)."""
+    'ground-truth': every frame at its ground-truth pose (an oracle, for upper bounds and tests); 'file': every frame
+    that --poses-file has a pose for, at that pose (another system's trajectory, e.g. COLMAP's)."""
+    poses_file: Optional[Path] = None
+    """TUM trajectory (timestamp tx ty tz qx qy qz qw per line, camera-to-world, OpenCV axes, any scale) for
+    --pose-source file; rows are matched to frames by timestamp (within 1 ms); frames without one are left out."""
     run_dir: Optional[Path] = None
     """Where the tracking results are written (set by ns-train to the run's folder) and read back from on load."""
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
@@ -54,7 +58,7 @@ class NerfVODataParserConfig(DataParserConfig):
     """Dense depth/normal prior per keyframe: 'mvs' (plane-sweep stereo with the neighbouring keyframes), 'omnidata'
     (the paper's DPT-Hybrid networks; needs --omnidata-depth-checkpoint), 'sparse' (the patch depths alone),
     'ground-truth' (the dataset's depth, an oracle), 'none'; 'auto': 'mvs' with the tracker's poses, 'none' with
-    ground-truth poses."""
+    fixed poses."""
     omnidata_depth_checkpoint: Optional[Path] = None
     """Omnidata's DPT-Hybrid depth checkpoint (omnidata_dpt_depth_v2.ckpt or omnidata_depth_dpt_hybrid.pth); never
     downloaded."""
@@ -78,7 +82,7 @@ class NerfVODataParser(DataParser):
       store; the datamanager starts the tracker and the dense stage and fills the cameras as keyframes arrive.
     - 'replay' (the tracker's poses, a run directory that holds keyframes: ns-viewer, ns-export, nerfvo-eval, a
       resumed run): the run's keyframes at their saved poses.
-    - 'ground-truth' (an oracle): every frame with a finite ground-truth pose at that pose."""
+    - 'fixed-poses' (the ground-truth oracle, or a trajectory file): every frame with a finite pose at that pose."""
 
     config: NerfVODataParserConfig
     _mode: Optional[str] = None
@@ -92,8 +96,8 @@ class NerfVODataParser(DataParser):
     def mode(self) -> str:
         if self._mode is None:
             run_dir = self.config.run_dir
-            if self.config.pose_source == "ground-truth":
-                self._mode = "ground-truth"
+            if self.config.pose_source in ("ground-truth", "file"):
+                self._mode = "fixed-poses"
             elif run_dir is not None and has_keyframes(run_dir) and (run_dir / SCENE_TRANSFORM).is_file():
                 self._mode = "replay"
             else:
@@ -135,6 +139,42 @@ class NerfVODataParser(DataParser):
         except (FileNotFoundError, ValueError) as err:
             raise DataError(str(err)) from None
 
+    def _fixed_poses(self, stream: FrameStream):
+        """(N, 4, 4) camera-to-world of every frame (NaN where there is none), the positions that have one, and the
+        scene's extent in the poses' units (None where unknown)."""
+        if self.config.pose_source == "file":
+            poses = self._poses_from_file(stream)
+            return poses, np.flatnonzero(np.all(np.isfinite(poses.reshape(len(poses), -1)), axis=1)), None
+        return self._ground_truth(stream)
+
+    def _poses_from_file(self, stream: FrameStream) -> np.ndarray:
+        from tracker.trajectory_io import read_tum
+
+        path = self.config.poses_file
+        if path is None:
+            raise DataError("--pose-source file needs --pipeline.datamanager.dataparser.poses-file (a TUM trajectory)")
+        if not Path(path).is_file():
+            raise DataError(f"{path}: no such trajectory file")
+        try:
+            timestamps, world_from_cam = read_tum(Path(path))
+        except ValueError as err:
+            raise DataError(f"{path}: not a TUM trajectory ({err})") from None
+        poses = np.full((len(stream), 4, 4), np.nan)
+        if len(timestamps):
+            order = np.argsort(timestamps)
+            timestamps, world_from_cam, t = timestamps[order], world_from_cam[order], stream.timestamps
+            right = np.clip(np.searchsorted(timestamps, t), 0, len(timestamps) - 1)
+            left = np.maximum(right - 1, 0)
+            nearest = np.where(np.abs(timestamps[left] - t) < np.abs(timestamps[right] - t), left, right)
+            close = np.abs(timestamps[nearest] - t) <= 1e-3
+            poses[close] = world_from_cam[nearest[close]]
+        found = int(np.all(np.isfinite(poses.reshape(len(poses), -1)), axis=1).sum())
+        if found < 2:
+            raise DataError(f"{path}: {found} of its poses match the timestamps of {stream.root}'s {len(stream)} "
+                            f"frames (within 1 ms); at least 2 are needed")
+        CONSOLE.print(f"[bold yellow]nerfvo: training on the poses of {path} ({found} of {len(stream)} frames)")
+        return poses
+
     def _ground_truth(self, stream: FrameStream):
         if not stream.has_gt_poses:
             raise DataError(f"{stream.root}: no ground-truth poses, which --pose-source ground-truth needs")
@@ -171,8 +211,8 @@ class NerfVODataParser(DataParser):
         metadata = {"frame_stream": stream, "mode": mode, "capacity": len(stream), "keyframes": None,
                     "scene_transform": None}
         transform = None
-        if mode == "ground-truth":
-            poses, indices, extent = self._ground_truth(stream)
+        if mode == "fixed-poses":
+            poses, indices, extent = self._fixed_poses(stream)
             transform = SceneTransform.from_cameras(poses[indices], scene_extent=extent)
             metadata.update(capacity=len(indices), world_from_cam=poses)
             picked = indices if split == "train" else indices[:: self.config.eval_every]

@@ -2,7 +2,7 @@
 
 In a new run it starts the front end (tracker and dense-geometry threads) and waits for the first keyframes, from
 which the scene transform is fixed; the store then grows while training goes on, and the window's pose updates move
-the cameras. Replaying a finished run (ns-viewer, ns-export, nerfvo-eval) or the ground-truth oracle fills the store
+the cameras. Replaying a finished run (ns-viewer, ns-export, nerfvo-eval) or fixed poses (the ground-truth oracle, a trajectory file) fill the store
 at once."""
 
 from __future__ import annotations
@@ -67,8 +67,8 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
             for keyframe in meta["keyframes"]:
                 self.store.insert(keyframe, in_window=False)
             self.store.finish()
-        elif mode == "ground-truth":
-            self._fill_from_ground_truth()
+        elif mode == "fixed-poses":
+            self._fill_from_fixed_poses()
         elif self.test_mode == "val":
             self._start_frontend()
         else:
@@ -80,8 +80,9 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
         self.fixed_indices_eval_dataloader = _StoreImages(self)
         self.eval_dataloader = self.fixed_indices_eval_dataloader
 
-    def _fill_from_ground_truth(self) -> None:
-        """Every frame with a ground-truth pose is a keyframe; the prior comes from the dense stage."""
+    def _fill_from_fixed_poses(self) -> None:
+        """Every frame with a pose (ground truth or a trajectory file) is a keyframe; the prior comes from the dense
+        stage."""
         from tracker.events import KeyframeEvent
 
         meta = self.train_dataparser_outputs.metadata
@@ -200,10 +201,10 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
 
     def tracked_every_frame(self) -> tuple[np.ndarray, np.ndarray]:
         """(N,) timestamps and (N, 4, 4) camera-to-world (tracker's world, OpenCV axes) of every frame tracked so far
-        (the ground-truth poses in the oracle mode)."""
+        (the fixed poses, NaN where a frame has none, when training on ground truth or a trajectory file)."""
         meta = self.train_dataparser_outputs.metadata
         stream = meta["frame_stream"]
-        if meta["mode"] == "ground-truth":
+        if meta["mode"] == "fixed-poses":
             return stream.timestamps, meta["world_from_cam"]
         if self.frontend is not None:
             trajectory = self.frontend.trajectory()

@@ -101,3 +101,42 @@ def test_normal_loss_trains_the_density_through_its_gradient(tiny_sequence, tmp_
         grads[differentiable] = table.grad.clone()
     assert torch.isfinite(grads[True]).all() and grads[True].abs().sum() > 0
     assert (grads[True] - grads[False]).abs().sum() > 0.1 * grads[True].abs().sum()
+
+
+def test_poses_from_a_trajectory_file_train_the_frames_it_has(tiny_sequence, tmp_path):
+    """--pose-source file (another system's trajectory, at its own scale): the frames it has, at its poses."""
+    from dataparsers.detect import open_stream
+    from tracker.trajectory_io import write_tum
+
+    stream = open_stream(tiny_sequence)
+    gt = stream.gt_poses()
+    keep = np.array([i for i in range(len(stream)) if i not in (3, 7)])
+    poses = gt[keep].copy()
+    poses[:, :3, 3] *= 3.0  # any scale
+    write_tum(tmp_path / "colmap.txt", stream.timestamps[keep], poses)
+    pipeline = _pipeline(tiny_sequence, tmp_path / "run", pose_source="file", poses_file=tmp_path / "colmap.txt",
+                         dense_prior="none")
+    datamanager = pipeline.datamanager
+    assert datamanager.store.count == len(keep)
+    assert np.array_equal(datamanager.keyframe_positions(), keep)
+    _, tracked = datamanager.tracked_every_frame()
+    assert np.isnan(tracked[[3, 7]]).all()
+    assert np.allclose(tracked[keep], poses, atol=1e-6)
+    ray_bundle, batch = datamanager.next_train(0)
+    assert torch.isfinite(ray_bundle.origins).all()
+
+
+@pytest.mark.parametrize("content, message", [
+    (None, "no such trajectory file"),
+    ("0.0 1 2 3\n", "expected 8 columns"),
+    ("1000.0 0 0 0 0 0 0 1\n2000.0 0 0 0 0 0 0 1\n", "0 of its poses match"),
+])
+def test_a_bad_trajectory_file_is_a_clear_error(tiny_sequence, tmp_path, content, message):
+    from dataparsers.stream import DataError
+
+    path = tmp_path / "poses.txt"
+    if content is not None:
+        path.write_text(content)
+    with pytest.raises(DataError, match=message) as caught:
+        _pipeline(tiny_sequence, tmp_path / "run", pose_source="file", poses_file=path, dense_prior="none")
+    assert str(path) in str(caught.value)
