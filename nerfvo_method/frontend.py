@@ -17,7 +17,7 @@ import logging
 import queue
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Optional
 
@@ -58,6 +58,10 @@ class Frontend:
         self.run_dir = Path(run_dir)
         self.fps = fps
         self.writer = KeyframeWriter(self.run_dir)
+        self._rescaled: set[int] = set()
+        """Keyframes whose prior was rescaled since their files were written (the dense thread's own)."""
+        self.priors_rescaled = 0
+        """How many times a prior was rescaled to its keyframe's moved patch depths."""
         self._events: queue.Queue = queue.Queue(maxsize=queue_size)
         self._stop = threading.Event()
         self._lock = threading.Lock()
@@ -199,6 +203,7 @@ class Frontend:
                 self.stage.add(item)
                 if self.store.update_window(item.window_frame_indices, item.window_world_from_cam):
                     self._write_poses()
+                self._realign(item.window_frame_indices)
             elif isinstance(item, TrackingLost):
                 LOGGER.warning("frame %d: tracking lost (%s)", item.frame_index, item.reason)
             for k in self.stage.ready(final=final):
@@ -207,14 +212,32 @@ class Frontend:
                 self._insert(k)
             if final:
                 self.store.finish()
+                self._rewrite(list(self._rescaled))
                 self._write_poses()
                 self.done.set()
                 return
 
+    def _realign(self, window) -> None:
+        """Rescales the priors of window keyframes whose patch depths the tracker has moved; a rescaled keyframe's
+        files are rewritten once it has left the window (its depths are final then) or at the end."""
+        for k, factor, patch_depth in self.stage.rescales(window):
+            if self.store.rescale_prior_depth(k, factor, patch_depth):
+                self._rescaled.add(k)
+                self.priors_rescaled += 1
+                LOGGER.debug("keyframe %d: prior depth rescaled by %.3f", k, factor)
+        self._rewrite([k for k in self._rescaled if k not in set(map(int, window))])
+
+    def _rewrite(self, frame_indices) -> None:
+        for k in frame_indices:
+            slot = self.store.slot_of(k)
+            self.writer.write(replace(self.store.keyframes[slot], prior=self.store.prior(slot)))
+            self._rescaled.discard(k)
+
     def _insert(self, k: int) -> None:
         event = self.stage.events[k]
+        prior = self.stage.prior(k)
         keyframe = Keyframe(k, event.timestamp, event.image, event.intrinsics, self.stage.poses[k], event.patch_uv,
-                            event.patch_depth, self.stage.prior(k))
+                            self.stage.patch_depth[k], prior)
         self.writer.write(keyframe)
         self.store.insert(keyframe)
         self._write_poses()

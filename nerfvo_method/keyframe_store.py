@@ -144,6 +144,24 @@ class KeyframeStore:
             self._changed.notify_all()
         return changed
 
+    def rescale_prior_depth(self, frame_index: int, factor: float, patch_depth: np.ndarray) -> bool:
+        """Multiplies a keyframe's prior depth by `factor` (the tracker moved its patch depths, now `patch_depth`);
+        False where the keyframe is not in the store."""
+        with self._changed:
+            slot = self._slot_of.get(int(frame_index))
+            if slot is None:
+                return False
+            self.depth[slot] *= factor
+            self.keyframes[slot] = replace(self.keyframes[slot], patch_depth=np.asarray(patch_depth).copy())
+            self._changed.notify_all()
+        return True
+
+    def prior(self, slot: int) -> DensePrior:
+        """A copy of a slot's current prior, from the buffers."""
+        with self._changed:
+            return DensePrior(depth=self.depth[slot].numpy().copy(), depth_confidence=self.depth_mask[slot].numpy().copy(),
+                              normal=self.normal_cam[slot].float().numpy(), normal_confidence=self.normal_mask[slot].numpy().copy())
+
     def finish(self) -> None:
         """The producer is done: no keyframe is in the tracker's window any more."""
         with self._changed:

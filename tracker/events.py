@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 
@@ -26,6 +27,9 @@ class KeyframeEvent:
     """(W,) stream positions of every keyframe still in the window, this one included."""
     window_world_from_cam: np.ndarray
     """(W, 4, 4) their current camera-to-world poses (OpenCV axes); these change as bundle adjustment goes on."""
+    window_patch_depth: Optional[np.ndarray] = None
+    """(W, M) the current z-depths of those keyframes' patches (tracker units), which bundle adjustment also
+    changes; None where the sender has no patches (fixed poses)."""
 
 
 @dataclass(frozen=True)

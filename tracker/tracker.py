@@ -354,6 +354,7 @@ class Tracker:
             patch_depth=1.0 / inv,
             window_frame_indices=self.frame_index[window].copy(),
             window_world_from_cam=inverse(self.cam_from_world[window]).numpy(),
+            window_patch_depth=1.0 / self.inv_depth[window].numpy(),
         )
 
     def _remove_slot(self, slot: int, relative_to: Optional[int], keep_pose: bool = True) -> None:

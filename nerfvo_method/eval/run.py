@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
@@ -30,6 +31,21 @@ class EvalOptions:
     picture_frames: int = 4
 
 
+class PhaseTimer:
+    """Wall seconds of the evaluation's phases, by name (reported in metrics.json)."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+
+    @contextmanager
+    def __call__(self, name: str):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
+
+
 def evenly_spaced(count: int, wanted: int) -> np.ndarray:
     return np.unique(np.linspace(0, count - 1, min(wanted, count)).round().astype(np.int64))
 
@@ -52,7 +68,9 @@ def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None
     say = console.print if console is not None else print
     output_dir.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    config, pipeline, _, step = eval_setup(config_path, test_mode="test")
+    timed = PhaseTimer()
+    with timed("load"):
+        config, pipeline, _, step = eval_setup(config_path, test_mode="test")
     pipeline.eval()
     run_dir = Path(config_path).parent
     datamanager = pipeline.datamanager
@@ -97,14 +115,15 @@ def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None
         # Normals (a gradient per sample) only for the pictures: they cost as much as the rest of a render.
         model_config.predict_normals = predict_normals and int(i) in show
         try:
-            with torch.no_grad():
+            with torch.no_grad(), timed("render"):
                 outputs = pipeline.model.get_outputs_for_camera(cameras[j : j + 1])
         finally:
             model_config.predict_normals = predict_normals
         rgb = outputs["rgb"].cpu()
         gt_images.append(stream.image(int(i)))
         image = torch.from_numpy(gt_images[-1]).float() / 255.0
-        per_frame.append({"frame": int(i), **image_metrics(rgb, image)})
+        with timed("image_metrics"):
+            per_frame.append({"frame": int(i), **image_metrics(rgb, image)})
         distance = outputs["depth"][..., 0].cpu().numpy().astype(np.float64)
         z = _z_from_distance(distance, stream.intrinsics.as_array()) / transform.scale * to_gt.scale  # -> metres
         gt_depth = stream.gt_depth(int(i))
@@ -127,18 +146,24 @@ def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None
         f"SSIM {metrics['novel_views']['ssim']:.3f} ({render_seconds:.0f} s)")
 
     # ---- geometry -------------------------------------------------------------------------------------------------
-    reference, reference_source = _reference_mesh(gt_mesh, stream, gt_images, views, options)
+    with timed("reference_mesh"):
+        reference, reference_source = _reference_mesh(gt_mesh, stream, gt_images, views, options)
     if reference is not None:
         extent = float(np.linalg.norm(np.ptp(reference.vertices, axis=0))) if len(reference.vertices) else 1.0
         voxel = options.voxel_size or max(extent / 200.0, 0.01)
         max_depth = float(max(np.percentile(np.concatenate([d[d > 0] for d in depths] or [np.ones(1)]), 99), 0.1))
-        estimate = mesh_metrics.tsdf_fusion(colors, depths, views, voxel, max_depth * 1.05)
-        estimate = mesh_metrics.cull(estimate, views, max_edge=options.threshold)
-        reference = mesh_metrics.cull(reference, views, max_edge=options.threshold)
-        before_icp = mesh_metrics.score(estimate, reference, options.threshold)
-        refine = mesh_metrics.icp(estimate, reference, threshold=2 * options.threshold)
+        with timed("tsdf"):
+            estimate = mesh_metrics.tsdf_fusion(colors, depths, views, voxel, max_depth * 1.05)
+        with timed("cull"):
+            estimate = mesh_metrics.cull(estimate, views, max_edge=options.threshold)
+            reference = mesh_metrics.cull(reference, views, max_edge=options.threshold)
+        with timed("mesh_scores"):
+            before_icp = mesh_metrics.score(estimate, reference, options.threshold)
+        with timed("icp"):
+            refine = mesh_metrics.icp(estimate, reference, threshold=2 * options.threshold)
         estimate.apply_transform(refine)
-        mesh_scores = mesh_metrics.score(estimate, reference, options.threshold)
+        with timed("mesh_scores"):
+            mesh_scores = mesh_metrics.score(estimate, reference, options.threshold)
         estimate.export(output_dir / "mesh_estimate.ply")
         metrics["geometry"] = {
             "reference": reference_source, "voxel_size": voxel, "icp": refine.tolist(),
@@ -159,19 +184,21 @@ def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None
     for name in ("runtime_tracking.json", "runtime_mapping.json"):
         if (run_dir / name).is_file():
             runtime.update(json.loads((run_dir / name).read_text()))
-    runtime["evaluation_seconds"] = time.perf_counter() - started
     metrics["runtime"] = runtime
 
     if options.pictures:
-        up = -np.mean(gt[np.isfinite(gt[:, 0, 0])][:, :3, 1], axis=0)  # OpenCV cameras: -y is up
-        valid = np.all(np.isfinite(gt.reshape(len(gt), -1)), 1)
-        pictures.trajectory_top_view(
-            output_dir / "trajectory.png", gt[valid, :3, 3],
-            {"tracking": scores["tracking_all"].alignment.points(tracked[valid, :3, 3]),
-             "refined": scores["refined_all"].alignment.points(refined[valid, :3, 3])}, up)
-        pictures.view_grid(output_dir / "views.png", grid)
-        if reference is not None:
-            pictures.mesh_top_view(output_dir / "mesh_top.png", {"nerfvo": estimate, "reference": reference}, up)
+        with timed("pictures"):
+            up = -np.mean(gt[np.isfinite(gt[:, 0, 0])][:, :3, 1], axis=0)  # OpenCV cameras: -y is up
+            valid = np.all(np.isfinite(gt.reshape(len(gt), -1)), 1)
+            pictures.trajectory_top_view(
+                output_dir / "trajectory.png", gt[valid, :3, 3],
+                {"tracking": scores["tracking_all"].alignment.points(tracked[valid, :3, 3]),
+                 "refined": scores["refined_all"].alignment.points(refined[valid, :3, 3])}, up)
+            pictures.view_grid(output_dir / "views.png", grid)
+            if reference is not None:
+                pictures.mesh_top_view(output_dir / "mesh_top.png", {"nerfvo": estimate, "reference": reference}, up)
+    runtime["evaluation_seconds"] = time.perf_counter() - started
+    runtime["evaluation_phases_seconds"] = dict(timed.seconds)
     metrics["per_frame"] = per_frame
     (output_dir / "metrics.json").write_text(json.dumps(_finite(metrics), indent=2) + "\n")
     (output_dir / "metrics.md").write_text(markdown_table(metrics))

@@ -2,7 +2,8 @@
 
 Multi-view stereo matches a keyframe against the keyframes nearest to it in time, so a keyframe waits until
 `lookahead` newer keyframes have arrived (or the stream has ended); the other backends need nothing but the keyframe
-itself. Poses are the tracker's latest for every keyframe (the window's updates overwrite them)."""
+itself. Poses and patch depths are the tracker's latest for every keyframe (the window's updates overwrite them);
+a prior already computed is re-aligned in scale when its keyframe's patch depths later move (`rescales`)."""
 
 from __future__ import annotations
 
@@ -25,6 +26,9 @@ class DenseStageConfig:
     """None: the backend's default"""
     neighbours: int = 4
     """Keyframes nearest in time that multi-view stereo matches against."""
+    realign_tolerance: float = 0.01
+    """A computed prior is rescaled when the median ratio of its keyframe's current patch depths to those it was
+    aligned to leaves 1 +- this."""
 
 
 class DenseStage:
@@ -38,6 +42,10 @@ class DenseStage:
         self._omnidata = None
         self.events: dict[int, KeyframeEvent] = {}
         self.poses: dict[int, np.ndarray] = {}
+        self.patch_depth: dict[int, np.ndarray] = {}
+        """The tracker's latest patch depths of each keyframe."""
+        self.aligned_to: dict[int, np.ndarray] = {}
+        """The patch depths each computed prior stands on (those it was computed with, or last rescaled to)."""
         self.pending: list[int] = []
 
     @property
@@ -48,6 +56,10 @@ class DenseStage:
         self.events[event.frame_index] = event
         for index, pose in zip(event.window_frame_indices, event.window_world_from_cam):
             self.poses[int(index)] = pose
+        self.patch_depth[event.frame_index] = event.patch_depth
+        if event.window_patch_depth is not None:
+            for index, depth in zip(event.window_frame_indices, event.window_patch_depth):
+                self.patch_depth[int(index)] = depth
         self.pending.append(event.frame_index)
         self.pending.sort()
 
@@ -65,12 +77,37 @@ class DenseStage:
 
     def view(self, k: int) -> KeyframeView:
         e = self.events[k]
-        return KeyframeView(e.image, e.intrinsics, self.poses[k], e.patch_uv, e.patch_depth)
+        return KeyframeView(e.image, e.intrinsics, self.poses[k], e.patch_uv, self.patch_depth[k])
+
+    def rescales(self, frame_indices) -> list[tuple[int, float, np.ndarray]]:
+        """(keyframe, factor, its current patch depths) for each of these keyframes whose computed prior no longer
+        fits its patch depths: the factor (the median ratio of current to aligned-to patch depths) takes the prior's
+        depth to the tracker's current scale there. The prior's new footing is recorded."""
+        out = []
+        tolerance = np.log1p(self.config.realign_tolerance)
+        for k in map(int, frame_indices):
+            if k not in self.aligned_to:
+                continue
+            now, then = self.patch_depth[k], self.aligned_to[k]
+            valid = np.isfinite(now) & np.isfinite(then) & (now > 0) & (then > 0)
+            if not valid.any():
+                continue
+            log_ratio = float(np.median(np.log(now[valid] / then[valid])))
+            if abs(log_ratio) > tolerance:
+                self.aligned_to[k] = now
+                out.append((k, float(np.exp(log_ratio)), now))
+        return out
 
     def prior(self, k: int) -> Optional[DensePrior]:
         """The prior of keyframe k (None for the 'none' backend); a backend that cannot run for this keyframe (no
         neighbours, no usable patches) falls back to the patch depths alone, or to no prior where no patch has a
         depth, with a logged reason."""
+        prior = self._compute(k)
+        if prior is not None:
+            self.aligned_to[k] = self.patch_depth[k]
+        return prior
+
+    def _compute(self, k: int) -> Optional[DensePrior]:
         backend = self.config.backend
         if backend == "none":
             return None

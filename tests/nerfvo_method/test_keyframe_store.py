@@ -139,3 +139,34 @@ def test_a_keyframe_without_neighbours_or_patch_depths_falls_back_with_a_logged_
     with caplog.at_level(logging.WARNING, logger="nerfvo.geometry"):
         assert blind.prior(0) is None
     assert "no patch has a depth" in caplog.text
+
+
+def test_a_prior_is_rescaled_when_the_window_moves_its_patch_depths():
+    """The tracker's window keeps changing a secured keyframe's patch depths: its prior follows in scale."""
+    stage = DenseStage(DenseStageConfig(backend="sparse", realign_tolerance=0.01))
+    stage.add(_event(0))
+    prior = stage.prior(0)
+    assert prior is not None and np.isclose(prior.depth[3, 4], 2.0)
+    store = KeyframeStore(capacity=3, height=H, width=W)
+    store.insert(Keyframe(0, 0.0, np.zeros((H, W, 3), np.uint8), np.array([8.0, 8.0, 4.0, 3.0]), np.eye(4),
+                          np.array([[4.0, 3.0]]), np.array([2.0]), prior))
+
+    def window_event(k, depths):
+        e = _event(k)
+        return KeyframeEvent(**{**e.__dict__, "window_frame_indices": np.array([0, k]),
+                                "window_world_from_cam": np.stack([np.eye(4), e.window_world_from_cam[0]]),
+                                "window_patch_depth": np.array([[depths], [2.0]])})
+
+    stage.add(window_event(1, 2.01))  # within the tolerance: nothing to do
+    assert stage.rescales([0, 1]) == []
+    stage.add(window_event(2, 1.6))
+    (k, factor, patch_depth), = stage.rescales([0, 2])  # keyframe 2 has no prior yet: not rescaled
+    assert k == 0 and np.isclose(factor, 0.8) and np.allclose(patch_depth, [1.6])
+    assert stage.rescales([0]) == []  # its new footing is recorded
+    assert store.rescale_prior_depth(0, factor, patch_depth)
+    assert np.isclose(store.prior(0).depth[3, 4], 1.6)
+    assert np.allclose(store.keyframes[0].patch_depth, [1.6])
+    sample = store.sample(4000, torch.Generator().manual_seed(0))
+    hit = (sample.y == 3) & (sample.x == 4)
+    assert hit.any() and torch.allclose(sample.depth[hit], torch.tensor(1.6))
+    assert not store.rescale_prior_depth(7, 0.5, patch_depth)  # not in the store
