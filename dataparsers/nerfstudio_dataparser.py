@@ -143,11 +143,12 @@ class NerfVODataParser(DataParser):
         """(N, 4, 4) camera-to-world of every frame (NaN where there is none), the positions that have one, and the
         scene's extent in the poses' units (None where unknown)."""
         if self.config.pose_source == "file":
-            poses = self._poses_from_file(stream)
-            return poses, np.flatnonzero(np.all(np.isfinite(poses.reshape(len(poses), -1)), axis=1)), None
+            return (*self._poses_from_file(stream), None)
         return self._ground_truth(stream)
 
-    def _poses_from_file(self, stream: FrameStream) -> np.ndarray:
+    def _poses_from_file(self, stream: FrameStream) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 4, 4) the trajectory file's pose of each frame (NaN where it has none) and the positions that have one."""
+        from dataparsers.readers.common import nearest_stamps
         from tracker.trajectory_io import read_tum
 
         path = self.config.poses_file
@@ -159,21 +160,16 @@ class NerfVODataParser(DataParser):
             timestamps, world_from_cam = read_tum(Path(path))
         except ValueError as err:
             raise DataError(f"{path}: not a TUM trajectory ({err})") from None
+        order = np.argsort(timestamps)
+        row = nearest_stamps(timestamps[order], stream.timestamps, 1e-3)
+        indices = np.flatnonzero(row >= 0)
+        if len(indices) < 2:
+            raise DataError(f"{path}: {len(indices)} of its poses match the timestamps of {stream.root}'s "
+                            f"{len(stream)} frames (within 1 ms); at least 2 are needed")
         poses = np.full((len(stream), 4, 4), np.nan)
-        if len(timestamps):
-            order = np.argsort(timestamps)
-            timestamps, world_from_cam, t = timestamps[order], world_from_cam[order], stream.timestamps
-            right = np.clip(np.searchsorted(timestamps, t), 0, len(timestamps) - 1)
-            left = np.maximum(right - 1, 0)
-            nearest = np.where(np.abs(timestamps[left] - t) < np.abs(timestamps[right] - t), left, right)
-            close = np.abs(timestamps[nearest] - t) <= 1e-3
-            poses[close] = world_from_cam[nearest[close]]
-        found = int(np.all(np.isfinite(poses.reshape(len(poses), -1)), axis=1).sum())
-        if found < 2:
-            raise DataError(f"{path}: {found} of its poses match the timestamps of {stream.root}'s {len(stream)} "
-                            f"frames (within 1 ms); at least 2 are needed")
-        CONSOLE.print(f"[bold yellow]nerfvo: training on the poses of {path} ({found} of {len(stream)} frames)")
-        return poses
+        poses[indices] = world_from_cam[order][row[indices]]
+        CONSOLE.print(f"[bold yellow]nerfvo: training on the poses of {path} ({len(indices)} of {len(stream)} frames)")
+        return poses, indices
 
     def _ground_truth(self, stream: FrameStream):
         if not stream.has_gt_poses:

@@ -225,7 +225,8 @@ class Frontend:
                 self._rescaled.add(k)
                 self.priors_rescaled += 1
                 LOGGER.debug("keyframe %d: prior depth rescaled by %.3f", k, factor)
-        self._rewrite([k for k in self._rescaled if k not in set(map(int, window))])
+        inside = set(map(int, window))
+        self._rewrite([k for k in self._rescaled if k not in inside])
 
     def _rewrite(self, frame_indices) -> None:
         for k in frame_indices:

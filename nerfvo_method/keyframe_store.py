@@ -159,8 +159,10 @@ class KeyframeStore:
     def prior(self, slot: int) -> DensePrior:
         """A copy of a slot's current prior, from the buffers."""
         with self._changed:
-            return DensePrior(depth=self.depth[slot].numpy().copy(), depth_confidence=self.depth_mask[slot].numpy().copy(),
-                              normal=self.normal_cam[slot].float().numpy(), normal_confidence=self.normal_mask[slot].numpy().copy())
+            return DensePrior(
+                depth=self.depth[slot].numpy().copy(), depth_confidence=self.depth_mask[slot].numpy().copy(),
+                normal=self.normal_cam[slot].float().numpy(), normal_confidence=self.normal_mask[slot].numpy().copy(),
+            )
 
     def finish(self) -> None:
         """The producer is done: no keyframe is in the tracker's window any more."""

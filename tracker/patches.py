@@ -7,19 +7,20 @@ import cv2
 import numpy as np
 
 
-def gradient_magnitude(grey: np.ndarray) -> np.ndarray:
-    """(H, W) float32 -> (H, W) Sobel gradient magnitude."""
-    gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3)
-    gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3)
+def image_gradients(grey: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W) float32 -> the (H, W) Sobel derivatives along x and y."""
+    return cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3)
+
+
+def gradient_magnitude(gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
+    """(H, W) Sobel derivatives -> (H, W) gradient magnitude."""
     return cv2.magnitude(gx, gy)
 
 
-def texture_isotropy(grey: np.ndarray, window: int) -> np.ndarray:
-    """(H, W) float32 -> (H, W) in [0, 1]: the smaller over the larger eigenvalue of the structure tensor averaged
-    over a window x window neighbourhood: 0 for an edge or stripes (the aperture problem: a patch there slides along
-    them), 1 for texture that varies equally in every direction."""
-    gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3)
-    gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3)
+def texture_isotropy(gx: np.ndarray, gy: np.ndarray, window: int) -> np.ndarray:
+    """(H, W) Sobel derivatives -> (H, W) in [0, 1]: the smaller over the larger eigenvalue of the structure tensor
+    averaged over a window x window neighbourhood: 0 for an edge or stripes (the aperture problem: a patch there
+    slides along them), 1 for texture that varies equally in every direction."""
     xx, yy, xy = (cv2.boxFilter(a, cv2.CV_32F, (window, window)) for a in (gx * gx, gy * gy, gx * gy))
     trace = xx + yy
     root = np.sqrt(np.maximum((xx - yy) ** 2 + 4 * xy * xy, 0))
@@ -38,8 +39,10 @@ def select_patches(grey: np.ndarray, count: int, rng: np.random.Generator, mode:
     u = rng.integers(margin, w - margin, candidates)
     v = rng.integers(margin, h - margin, candidates)
     if mode == "gradient":
-        score = cv2.GaussianBlur(gradient_magnitude(grey), (3, 3), 0)[v, u]
-        aperture = texture_isotropy(grey, window)[v, u] < min_isotropy if min_isotropy > 0 else np.zeros(len(u), bool)
+        gx, gy = image_gradients(grey)
+        score = cv2.GaussianBlur(gradient_magnitude(gx, gy), (3, 3), 0)[v, u]
+        aperture = (texture_isotropy(gx, gy, window)[v, u] < min_isotropy if min_isotropy > 0
+                    else np.zeros(len(u), bool))
         keep = np.lexsort((-score, aperture))[:count]  # textured candidates first, each group by gradient
         u, v = u[keep], v[keep]
     return np.stack([u, v], 1).astype(np.float64)

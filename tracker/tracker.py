@@ -344,17 +344,17 @@ class Tracker:
         self.secured.add(index)
         self.keyframes.add(index)
         window = slice(0, slot + 1)
-        inv = self.inv_depth[slot].numpy()
+        window_depth = 1.0 / self.inv_depth[window].numpy()
         return KeyframeEvent(
             frame_index=index,
             timestamp=self.timestamps[index],
             image=self.rgb[slot],
             intrinsics=self.intrinsics.numpy().copy(),
             patch_uv=self.uv[slot].numpy().copy(),
-            patch_depth=1.0 / inv,
+            patch_depth=window_depth[-1],
             window_frame_indices=self.frame_index[window].copy(),
             window_world_from_cam=inverse(self.cam_from_world[window]).numpy(),
-            window_patch_depth=1.0 / self.inv_depth[window].numpy(),
+            window_patch_depth=window_depth,
         )
 
     def _remove_slot(self, slot: int, relative_to: Optional[int], keep_pose: bool = True) -> None:

@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Iterable
 
 import cv2
+import numpy as np
 
 from dataparsers.stream import DataError
 
@@ -51,3 +52,15 @@ def parse_floats(fields: Iterable[str], source: str) -> list[float]:
 
 def images_in(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+
+
+def nearest_stamps(stamps: np.ndarray, queries: np.ndarray, tolerance: float) -> np.ndarray:
+    """(Q,) for each query time, the index of the nearest of the sorted `stamps` (the earlier one on a tie), or -1
+    where none is within `tolerance` seconds."""
+    queries = np.asarray(queries, np.float64)
+    if len(stamps) == 0:
+        return np.full(len(queries), -1, np.int64)
+    right = np.clip(np.searchsorted(stamps, queries), 0, len(stamps) - 1)
+    left = np.maximum(right - 1, 0)
+    nearest = np.where(np.abs(stamps[left] - queries) <= np.abs(stamps[right] - queries), left, right)
+    return np.where(np.abs(stamps[nearest] - queries) <= tolerance, nearest, -1)

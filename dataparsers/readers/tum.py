@@ -9,7 +9,7 @@ from typing import Optional
 
 import numpy as np
 
-from dataparsers.readers.common import image_size, parse_floats, read_table
+from dataparsers.readers.common import image_size, nearest_stamps, parse_floats, read_table
 from dataparsers.stream import DataError, FrameRecord, FrameStream, Intrinsics, check_pose
 
 LOGGER = logging.getLogger(__name__)
@@ -42,14 +42,6 @@ def quaternion_to_matrix(qx: float, qy: float, qz: float, qw: float) -> np.ndarr
     )
 
 
-def _nearest(stamps: np.ndarray, t: float) -> Optional[int]:
-    if len(stamps) == 0:
-        return None
-    i = int(np.searchsorted(stamps, t))
-    best = min((j for j in (i - 1, i) if 0 <= j < len(stamps)), key=lambda j: abs(stamps[j] - t))
-    return best if abs(stamps[best] - t) <= ASSOCIATION_TOLERANCE else None
-
-
 def _camera_for(root: Path) -> tuple[float, float, float, float, Optional[tuple]]:
     for key, camera in TUM_CAMERAS.items():
         if key in root.name or key.replace("freiburg", "fr") in root.name:
@@ -76,10 +68,11 @@ def read_tum(root: Path) -> FrameStream:
         raise DataError(f"{gt_path}: timestamps out of order")
     fx, fy, cx, cy, distortion = _camera_for(root)
     records = []
-    for (stamp_text, rel), stamp in zip(rows, stamps):
+    gt_of = nearest_stamps(gt[:, 0], stamps, ASSOCIATION_TOLERANCE)
+    depth_of = nearest_stamps(depth_stamps, stamps, ASSOCIATION_TOLERANCE)
+    for (stamp_text, rel), stamp, g, d in zip(rows, stamps, gt_of, depth_of):
         pose = None
-        g = _nearest(gt[:, 0], stamp)
-        if g is not None:
+        if g >= 0:
             tx, ty, tz, qx, qy, qz, qw = gt[g, 1:]
             matrix = np.eye(4)
             try:
@@ -88,8 +81,7 @@ def read_tum(root: Path) -> FrameStream:
                 raise DataError(f"{gt_path}: pose at {gt[g, 0]}: {err}") from None
             matrix[:3, 3] = (tx, ty, tz)
             pose = check_pose(matrix, f"{gt_path} at timestamp {gt[g, 0]}")
-        d = _nearest(depth_stamps, stamp)
-        depth = root / depth_rows[d][1] if d is not None else None
+        depth = root / depth_rows[d][1] if d >= 0 else None
         records.append(FrameRecord(float(stamp), root / rel, depth, pose))
     width, height = image_size(records[0].image_path)
     intr = Intrinsics(640, 480, fx, fy, cx, cy, distortion).resized(width, height)

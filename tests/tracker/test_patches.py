@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from tracker.patches import select_patches, texture_isotropy
+from tracker.patches import image_gradients, select_patches, texture_isotropy
 
 
 def _stripes_and_blobs(h=120, w=160, seed=0):
@@ -20,7 +20,7 @@ def _stripes_and_blobs(h=120, w=160, seed=0):
 
 def test_isotropy_is_zero_on_stripes_and_high_on_random_texture():
     image = _stripes_and_blobs()
-    ratio = texture_isotropy(image, 15)
+    ratio = texture_isotropy(*image_gradients(image), 15)
     assert ratio[20:100, 15:60].max() < 0.01
     assert np.median(ratio[20:100, 100:145]) > 0.3
 
