@@ -10,12 +10,13 @@ import torch
 import torchmetrics.image.lpip
 from nerfstudio.cameras.rays import RayBundle
 from nerfstudio.field_components import mlp as nerfstudio_mlp
-from nerfstudio.fields import density_fields
+from nerfstudio.fields import density_fields, nerfacto_field
 from nerfstudio.models import nerfacto
 from nerfstudio.models.nerfacto import NerfactoModel, NerfactoModelConfig
 
 from nerfvo_method.contraction import FastSceneContraction
 from nerfvo_method.field import NerfVOField
+from nerfvo_method.fused_mlp import CPUMLP
 from nerfvo_method.hashgrid.encoding import CPUHashEncoding
 from nerfvo_method.losses import depth_kl_loss, normal_consistency_loss
 from nerfvo_method.offline import make_lpips
@@ -39,6 +40,9 @@ class NerfVOModelConfig(NerfactoModelConfig):
     """On the CPU, run the hash grids (field and proposal networks) with the C++ kernels of `nerfvo_method/hashgrid`
     and the scene contraction's L-inf norm as abs().amax(), instead of nerfstudio's torch code (same parameters,
     outputs and gradients; the hash grids fall back to nerfstudio's code when the extension cannot build)."""
+    cpu_fused_mlp: bool = True
+    """On the CPU, run the MLPs' hidden layers as oneDNN GEMMs with the bias and ReLU fused (same parameters, outputs
+    and gradients; nerfstudio's code where oneDNN lacks it)."""
 
 
 def unshade_normals(shaded):
@@ -63,11 +67,14 @@ class NerfVOModel(NerfactoModel):
         fast = self.config.cpu_hash_encoding
         encoding = CPUHashEncoding if fast else nerfstudio_mlp.HashEncoding
         contraction = FastSceneContraction if fast else nerfacto.SceneContraction
+        mlp = CPUMLP if self.config.cpu_fused_mlp else nerfstudio_mlp.MLP
         with mock.patch.object(nerfacto, "NerfactoField", NerfVOField), mock.patch.object(
             torchmetrics.image.lpip, "LearnedPerceptualImagePatchSimilarity", make_lpips
         ), mock.patch.object(nerfstudio_mlp, "HashEncoding", encoding), mock.patch.object(
             density_fields, "HashEncoding", encoding
-        ), mock.patch.object(nerfacto, "SceneContraction", contraction):
+        ), mock.patch.object(nerfacto, "SceneContraction", contraction), mock.patch.object(
+            nerfstudio_mlp, "MLP", mlp
+        ), mock.patch.object(nerfacto_field, "MLP", mlp), mock.patch.object(density_fields, "MLP", mlp):
             super().populate_modules()
         # The normal loss trains the density through its gradient (second order), not only through the weights.
         self.field.differentiable_normals = self.config.normal_loss_mult > 0 and self.config.predict_normals

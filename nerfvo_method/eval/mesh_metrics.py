@@ -27,21 +27,28 @@ def seen_by(points: Float[np.ndarray, "P 3"], views: Sequence[View], depth_margi
             near: float = 0.05) -> Bool[np.ndarray, "P"]:
     """Points inside some view's frustum (in front of it, projecting into the image) and, where the view has depth,
     not behind the surface it saw by more than `depth_margin`."""
+    points = np.asarray(points, np.float64)
     seen = np.zeros(len(points), bool)
-    homogeneous = np.c_[points, np.ones(len(points))]
+    todo = np.arange(len(points))  # the points no view has seen yet: each view tests only those
     for view in views:
-        cam = homogeneous @ view.cam_from_world[:3].T  # (P, 3)
+        if len(todo) == 0:
+            break
+        R, t = view.cam_from_world[:3, :3], view.cam_from_world[:3, 3]
+        cam = points[todo] @ R.T + t  # (P', 3)
+        front = cam[:, 2] > near
+        index, cam = todo[front], cam[front]
         z = cam[:, 2]
-        front = z > near
-        uv = np.full((len(points), 2), -1.0)
-        uv[front] = (cam[front] @ view.K.T)[:, :2] / z[front, None]
-        u, v = np.round(uv[:, 0]).astype(np.int64), np.round(uv[:, 1]).astype(np.int64)
-        inside = front & (u >= 0) & (u < view.width) & (v >= 0) & (v < view.height)
+        (fx, _, cx), (_, fy, cy) = view.K[0], view.K[1]
+        u = np.round(fx * cam[:, 0] / z + cx).astype(np.int64)
+        v = np.round(fy * cam[:, 1] / z + cy).astype(np.int64)
+        inside = (u >= 0) & (u < view.width) & (v >= 0) & (v < view.height)
+        index, z, u, v = index[inside], z[inside], u[inside], v[inside]
         if view.depth is not None:
-            d = np.zeros(len(points))
-            d[inside] = view.depth[v[inside], u[inside]]
-            inside &= (d > 0) & (z <= d + depth_margin)
-        seen |= inside
+            d = view.depth[v, u]
+            visible = (d > 0) & (z <= d + depth_margin)
+            index = index[visible]
+        seen[index] = True
+        todo = todo[~seen[todo]]
     return seen
 
 

@@ -112,3 +112,39 @@ def test_culling_splits_large_faces_before_testing_them():
     assert len(mesh_metrics.cull(big, [view]).faces) == 0
     culled = mesh_metrics.cull(big, [view], max_edge=0.1)
     assert len(culled.faces) > 0 and culled.vertices[:, :2].max() < 2.0
+
+
+def _seen_by_reference(points, views, depth_margin=0.05, near=0.05):
+    """The slow reference of `mesh_metrics.seen_by`: every point projected into every view."""
+    seen = np.zeros(len(points), bool)
+    for view in views:
+        cam = np.c_[points, np.ones(len(points))] @ view.cam_from_world[:3].T
+        z = cam[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = (cam @ view.K.T)[:, :2] / z[:, None]
+        uv[z <= near] = -1
+        u, v = np.round(uv[:, 0]).astype(np.int64), np.round(uv[:, 1]).astype(np.int64)
+        inside = (z > near) & (u >= 0) & (u < view.width) & (v >= 0) & (v < view.height)
+        if view.depth is not None:
+            d = np.zeros(len(points))
+            d[inside] = view.depth[v[inside], u[inside]]
+            inside &= (d > 0) & (z <= d + depth_margin)
+        seen |= inside
+    return seen
+
+
+def test_seen_by_matches_its_reference_on_random_points_and_views():
+    rng = np.random.default_rng(3)
+    points = rng.uniform(-3, 3, (20_000, 3))
+    views = []
+    for i in range(6):
+        world_from_cam = np.eye(4)
+        world_from_cam[:3, :3] = Rotation.from_rotvec(rng.normal(0, 0.8, 3)).as_matrix()
+        world_from_cam[:3, 3] = rng.normal(0, 1.0, 3)
+        depth = rng.uniform(0.5, 4.0, (48, 64)) if i % 2 == 0 else None
+        if depth is not None:
+            depth[rng.random((48, 64)) < 0.2] = 0.0  # invalid pixels
+        views.append(mesh_metrics.View(_camera_looking_down_z()[0], np.linalg.inv(world_from_cam), 64, 48, depth))
+    fast = mesh_metrics.seen_by(points, views)
+    assert 0.02 < fast.mean() < 0.98
+    np.testing.assert_array_equal(fast, _seen_by_reference(points, views))
