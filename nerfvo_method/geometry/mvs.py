@@ -26,6 +26,11 @@ class MVSConfig:
     """Grey-level standard deviation in the window below which a pixel is textureless (not confident)."""
     range_margin: float = 1.5
     """The depth range is the trimmed patch depths' [min / margin, max * margin]."""
+    normal_sigma: float = 8.0
+    """Gaussian sigma (pixels) of the robust smoothing of the stereo inverse depth that the normals are taken from."""
+    normal_max_residual: float = 0.05
+    """A normal is confident where its neighbourhood's RMS relative depth residual to the smoothed surface is below
+    this (planar, consistent matches)."""
 
 
 def _box(x: np.ndarray, k: int) -> np.ndarray:

@@ -10,7 +10,7 @@ import numpy as np
 
 from nerfvo_method.geometry.alignment import align, trim_outliers
 from nerfvo_method.geometry.mvs import MVSConfig, plane_sweep
-from nerfvo_method.geometry.normals import normals_from_depth
+from nerfvo_method.geometry.normals import normals_from_depth, stereo_normals
 from tracker.patches import patch_pixels
 
 Backend = Literal["mvs", "omnidata", "sparse", "ground-truth", "none"]
@@ -98,7 +98,9 @@ def dense_prior(backend: Backend, view: KeyframeView, neighbours: list[KeyframeV
         )
         if method != "none":
             depth = align(method, depth.astype(np.float64), view.patch_uv, view.patch_depth)
-        return _with_normals(depth, confident & (depth > 0), view.intrinsics)
+        confident = confident & (depth > 0)
+        normal, normal_ok = stereo_normals(depth, confident, view.intrinsics, mvs.normal_sigma, mvs.normal_max_residual)
+        return DensePrior(depth.astype(np.float32), confident, normal, normal_ok)
     if backend == "omnidata":
         if omnidata is None:
             raise ValueError("the omnidata prior needs an OmnidataPredictor (its checkpoint files)")

@@ -87,3 +87,53 @@ def test_mvs_is_accurate_over_most_pixels(room):
     # Normals face the camera.
     n = prior.normal[prior.normal_confidence]
     assert (n[:, 2] < 0).mean() > 0.95
+
+
+def _plane_views(normal, distance, seed=0, w=160, h=120, f=120.0):
+    """A randomly textured plane n . X = distance (reference camera frame, OpenCV axes) seen by the reference camera
+    (the identity) and four cameras translated by up to 20 cm: images by the plane's homography, the reference's
+    ground-truth depth, and 96 patch depths sampled from it."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    K4 = np.array([f, f, w / 2 - 0.5, h / 2 - 0.5])
+    K = np.array([[f, 0, K4[2]], [0, f, K4[3]], [0, 0, 1.0]])
+    n = np.asarray(normal, float) / np.linalg.norm(normal)
+    # The texture: blurred noise, in a canvas larger than the image so that the sources see texture at their borders.
+    big = cv2.GaussianBlur(rng.uniform(0, 255, (3 * h, 3 * w)).astype(np.float32), (0, 0), 1.2)
+    big = cv2.normalize(big, None, 0, 255, cv2.NORM_MINMAX)
+    shift = np.array([[1, 0, w], [0, 1, h], [0, 0, 1.0]])  # reference pixel -> canvas pixel
+
+    def render(t):
+        # x_src ~ K (I - t n^T / d) K^-1 x_ref for the plane, so canvas -> source is that after canvas -> reference.
+        H = K @ (np.eye(3) - np.outer(t, n) / distance) @ np.linalg.inv(K) @ np.linalg.inv(shift)
+        grey = cv2.warpPerspective(big, H, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        return np.repeat(np.clip(grey, 0, 255).astype(np.uint8)[..., None], 3, -1)
+
+    v, u = np.mgrid[0:h, 0:w].astype(float)
+    rays = np.stack([(u - K4[2]) / f, (v - K4[3]) / f, np.ones_like(u)], -1)
+    depth = distance / (rays @ n)
+    uv = np.stack([rng.uniform(4, w - 5, 96), rng.uniform(4, h - 5, 96)], 1)
+    patch_depth = depth[np.round(uv[:, 1]).astype(int), np.round(uv[:, 0]).astype(int)]
+
+    def view(t):
+        pose = np.eye(4)
+        pose[:3, 3] = t
+        return KeyframeView(render(np.asarray(t, float)), K4, pose, uv, patch_depth)
+
+    offsets = [(-0.2, 0.0, 0.0), (-0.1, 0.03, 0.0), (0.1, -0.03, 0.0), (0.2, 0.0, 0.02)]
+    return view((0.0, 0.0, 0.0)), [view(t) for t in offsets], depth, -n
+
+
+@pytest.mark.parametrize("normal", [(0.0, 0.0, 1.0), (0.35, -0.25, 1.0)], ids=["fronto-parallel", "slanted"])
+def test_mvs_recovers_a_rendered_plane_and_its_normal(normal):
+    reference, sources, depth, facing = _plane_views(normal, 2.0)
+    prior = dense_prior("mvs", reference, sources)
+    c = prior.depth_confidence
+    assert c.mean() > 0.9
+    assert np.median(np.abs(prior.depth[c] - depth[c]) / depth[c]) < 0.01
+    assert np.mean(np.abs(prior.depth[c] - depth[c]) / depth[c]) < 0.02
+    nc = prior.normal_confidence
+    assert nc.mean() > 0.6
+    angle = np.degrees(np.arccos(np.clip(prior.normal[nc] @ facing, -1, 1)))
+    assert angle.mean() < 3.0  # measured 0.3 and 1.9 degrees (median blur and +-3 px differences: 1.4 and 5.3)
