@@ -23,6 +23,19 @@ from tracker.patches import select_patches
 from tracker.projective import transfer
 
 LOGGER = logging.getLogger(__name__)
+
+
+def blend_cam_from_world(a: np.ndarray, b: np.ndarray, fraction: float) -> np.ndarray:
+    """The camera pose `fraction` of the way from pose a to pose b (both cam_from_world 4x4): the rotation by
+    spherical interpolation, the camera centre linearly."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    world_from_a, world_from_b = np.linalg.inv(a), np.linalg.inv(b)
+    slerp = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([world_from_a[:3, :3], world_from_b[:3, :3]])))
+    out = np.eye(4)
+    out[:3, :3] = slerp([fraction]).as_matrix()[0]
+    out[:3, 3] = (1 - fraction) * world_from_a[:3, 3] + fraction * world_from_b[:3, 3]
+    return np.linalg.inv(out)
 Event = Union[KeyframeEvent, TrackingLost]
 
 
@@ -73,6 +86,9 @@ class Tracker:
         self.timestamps: list[float] = []
         self.final_cam_from_world: dict[int, np.ndarray] = {}
         self.relative: dict[int, tuple[int, np.ndarray]] = {}
+        # Frames the keyframe rule removed, also kept relative to the frame after them: (frame, cam_from_world of the
+        # removed frame relative to it, fraction of the way from the previous frame to it).
+        self.relative_next: dict[int, tuple[int, np.ndarray, float]] = {}
         self.keyframes: set[int] = set()
         self.lost: set[int] = set()
         self.secured: set[int] = set()
@@ -162,6 +178,9 @@ class Tracker:
             elif index in self.relative:
                 ref, rel = self.relative[index]
                 out = rel @ cam_from_world(ref)
+                if index in self.relative_next:
+                    nxt, rel_next, fraction = self.relative_next[index]
+                    out = blend_cam_from_world(out, rel_next @ cam_from_world(nxt), fraction)
             else:  # never accepted (e.g. a sequence that ended before anything moved)
                 out = self.anchor
             memo[index] = out
@@ -334,7 +353,7 @@ class Tracker:
         i, j = k - 1, k + 1
         motion = 0.5 * (self._flow_magnitude(i, j) + self._flow_magnitude(j, i))
         if motion < self.config.keyframe_threshold:
-            self._remove_slot(k, relative_to=i)
+            self._remove_slot(k, relative_to=i, next_to=j)
             return []
         self.keyframes.add(int(self.frame_index[k]))
         return [self._event(k)]
@@ -357,13 +376,20 @@ class Tracker:
             window_patch_depth=window_depth,
         )
 
-    def _remove_slot(self, slot: int, relative_to: Optional[int], keep_pose: bool = True) -> None:
-        """Takes a slot out of the window: its pose is kept relative to `relative_to`'s frame, or as final (unless
-        keep_pose is False, where the caller has recorded it)."""
+    def _remove_slot(self, slot: int, relative_to: Optional[int], keep_pose: bool = True,
+                     next_to: Optional[int] = None) -> None:
+        """Takes a slot out of the window: its pose is kept relative to `relative_to`'s frame (and, with `next_to`,
+        also to that later frame's: the final pose blends the two, so that a removed frame follows both neighbours as
+        bundle adjustment goes on moving them), or as final (unless keep_pose is False, where the caller has recorded
+        it)."""
         index = int(self.frame_index[slot])
         if keep_pose and relative_to is not None:
             rel = (self.cam_from_world[slot] @ inverse(self.cam_from_world[relative_to][None])[0]).numpy()
             self.relative[index] = (int(self.frame_index[relative_to]), rel)
+            if next_to is not None:
+                before, after = int(self.frame_index[relative_to]), int(self.frame_index[next_to])
+                rel_next = (self.cam_from_world[slot] @ inverse(self.cam_from_world[next_to][None])[0]).numpy()
+                self.relative_next[index] = (after, rel_next, (index - before) / (after - before))
         elif keep_pose:
             self.final_cam_from_world[index] = self.cam_from_world[slot].numpy().copy()
         e = self.num_edges
