@@ -21,21 +21,10 @@ from tracker.events import KeyframeEvent, TrackingLost
 from tracker.lie import inverse, se3_exp, se3_log
 from tracker.patches import select_patches
 from tracker.projective import transfer
+from tracker.trajectory_io import interpolate_world_from_cam
 
 LOGGER = logging.getLogger(__name__)
 
-
-def blend_cam_from_world(a: np.ndarray, b: np.ndarray, fraction: float) -> np.ndarray:
-    """The camera pose `fraction` of the way from pose a to pose b (both cam_from_world 4x4): the rotation by
-    spherical interpolation, the camera centre linearly."""
-    from scipy.spatial.transform import Rotation, Slerp
-
-    world_from_a, world_from_b = np.linalg.inv(a), np.linalg.inv(b)
-    slerp = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([world_from_a[:3, :3], world_from_b[:3, :3]])))
-    out = np.eye(4)
-    out[:3, :3] = slerp([fraction]).as_matrix()[0]
-    out[:3, 3] = (1 - fraction) * world_from_a[:3, 3] + fraction * world_from_b[:3, 3]
-    return np.linalg.inv(out)
 Event = Union[KeyframeEvent, TrackingLost]
 
 
@@ -180,7 +169,8 @@ class Tracker:
                 out = rel @ cam_from_world(ref)
                 if index in self.relative_next:
                     nxt, rel_next, fraction = self.relative_next[index]
-                    out = blend_cam_from_world(out, rel_next @ cam_from_world(nxt), fraction)
+                    from_next = rel_next @ cam_from_world(nxt)
+                    out = np.linalg.inv(interpolate_world_from_cam(np.linalg.inv(out), np.linalg.inv(from_next), fraction))
             else:  # never accepted (e.g. a sequence that ended before anything moved)
                 out = self.anchor
             memo[index] = out

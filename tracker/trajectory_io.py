@@ -33,6 +33,23 @@ def poses_from_fields(fields: np.ndarray) -> np.ndarray:
     return poses
 
 
+def interpolate_world_from_cam(a: np.ndarray, b: np.ndarray, fraction) -> np.ndarray:
+    """Camera poses `fraction` of the way from a to b (world_from_cam, (..., 4, 4) each, fraction broadcast over the
+    leading axes): the rotation by spherical interpolation, the camera centre linearly."""
+    from scipy.spatial.transform import Rotation
+
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    shape = np.broadcast_shapes(a.shape[:-2], b.shape[:-2], np.shape(fraction))
+    a, b = np.broadcast_to(a, shape + (4, 4)).reshape(-1, 4, 4), np.broadcast_to(b, shape + (4, 4)).reshape(-1, 4, 4)
+    f = np.broadcast_to(np.asarray(fraction, np.float64), shape).reshape(-1)
+    ra = Rotation.from_matrix(a[:, :3, :3])
+    delta = (ra.inv() * Rotation.from_matrix(b[:, :3, :3])).as_rotvec()  # in a's frame, the shorter way round
+    out = np.tile(np.eye(4), (len(f), 1, 1))
+    out[:, :3, :3] = (ra * Rotation.from_rotvec(delta * f[:, None])).as_matrix()
+    out[:, :3, 3] = (1 - f)[:, None] * a[:, :3, 3] + f[:, None] * b[:, :3, 3]
+    return out.reshape(shape + (4, 4))
+
+
 def write_tum(path: Path, timestamps: np.ndarray, world_from_cam: np.ndarray,
               lost: Optional[np.ndarray] = None) -> None:
     """TUM format: `timestamp tx ty tz qx qy qz qw` per line, camera-to-world. Lost frames are listed in a comment

@@ -38,7 +38,7 @@ def test_scene_transform_round_trip_and_fits_the_cameras_in_the_unit_box():
     assert np.allclose((t.matrix() @ np.c_[poses[:, :3, 3], np.ones(20)].T).T[:, :3], centres)
 
 
-def test_frames_ride_on_their_nearest_refined_keyframe():
+def test_frames_ride_on_the_refined_keyframes_either_side():
     from scipy.spatial.transform import Rotation
 
     from nerfvo_method.trajectory import place_frames
@@ -52,5 +52,9 @@ def test_frames_ride_on_their_nearest_refined_keyframe():
     shift[:3, 3] = [0.5, 0, 0]
     refined = np.stack([tracked[1], shift @ tracked[6]])  # keyframe 6 moved by the joint optimisation
     placed = place_frames(tracked, keyframes, refined)
-    np.testing.assert_allclose(placed[[0, 1, 2, 3]], tracked[[0, 1, 2, 3]], atol=1e-12)  # nearest keyframe 1
-    np.testing.assert_allclose(placed[[4, 5, 6, 9]], (shift @ tracked)[[4, 5, 6, 9]], atol=1e-12)  # nearest 6
+    np.testing.assert_allclose(placed[[0, 1]], tracked[[0, 1]], atol=1e-9)  # on keyframe 1, and before it
+    np.testing.assert_allclose(placed[[6, 7, 9]], (shift @ tracked)[[6, 7, 9]], atol=1e-9)  # on 6, and after it
+    for i in (2, 3, 4, 5):  # between them: the correction (0.5 m along x) in proportion, the rotation as tracked
+        part = np.eye(4)
+        part[:3, 3] = [0.5 * (i - 1) / 5, 0, 0]
+        np.testing.assert_allclose(placed[i], part @ tracked[i], atol=1e-9)

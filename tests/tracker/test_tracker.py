@@ -115,17 +115,19 @@ def test_cli_bad_input(sequence, tmp_path):
     assert np.loadtxt(out).shape == (15, 8)  # the poses computed before the bad frame were written
 
 
-def test_blend_of_two_poses_interpolates_rotation_and_centre():
+def test_interpolated_pose_follows_rotation_and_centre():
     from scipy.spatial.transform import Rotation
 
-    from tracker.tracker import blend_cam_from_world
+    from tracker.trajectory_io import interpolate_world_from_cam
 
-    world_from_a, world_from_b = np.eye(4), np.eye(4)
-    world_from_b[:3, :3] = Rotation.from_rotvec([0.0, 0.6, 0.0]).as_matrix()
-    world_from_b[:3, 3] = [1.0, -2.0, 0.5]
-    a, b = np.linalg.inv(world_from_a), np.linalg.inv(world_from_b)
-    np.testing.assert_allclose(blend_cam_from_world(a, b, 0.0), a, atol=1e-12)
-    np.testing.assert_allclose(blend_cam_from_world(a, b, 1.0), b, atol=1e-12)
-    middle = np.linalg.inv(blend_cam_from_world(a, b, 0.25))
-    np.testing.assert_allclose(middle[:3, 3], [0.25, -0.5, 0.125], atol=1e-12)
-    np.testing.assert_allclose(Rotation.from_matrix(middle[:3, :3]).as_rotvec(), [0.0, 0.15, 0.0], atol=1e-12)
+    a, b = np.eye(4), np.eye(4)
+    b[:3, :3] = Rotation.from_rotvec([0.0, 0.6, 0.0]).as_matrix()
+    b[:3, 3] = [1.0, -2.0, 0.5]
+    np.testing.assert_allclose(interpolate_world_from_cam(a, b, 0.0), a, atol=1e-12)
+    np.testing.assert_allclose(interpolate_world_from_cam(a, b, 1.0), b, atol=1e-12)
+    quarter = interpolate_world_from_cam(a, b, 0.25)
+    np.testing.assert_allclose(quarter[:3, 3], [0.25, -0.5, 0.125], atol=1e-12)
+    np.testing.assert_allclose(Rotation.from_matrix(quarter[:3, :3]).as_rotvec(), [0.0, 0.15, 0.0], atol=1e-12)
+    # batched: one fraction per pose pair
+    both = interpolate_world_from_cam(np.stack([a, b]), np.stack([b, a]), np.array([0.25, 1.0]))
+    np.testing.assert_allclose(both, np.stack([quarter, a]), atol=1e-12)
