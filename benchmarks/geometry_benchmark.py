@@ -1,5 +1,6 @@
-"""Dense geometry benchmark: AbsRel, fraction of pixels within 5 cm, coverage, normal angular error and seconds per
-keyframe, for each backend and alignment.
+"""Dense geometry benchmark: AbsRel, fraction of pixels within 5 cm, coverage, normal angular error, normal coverage
+(confident normals over the pixels with a ground-truth normal) and seconds per keyframe, for each backend and
+alignment.
 
     .venv/bin/python benchmarks/geometry_benchmark.py [--frames 300] [--every 20]
 
@@ -53,7 +54,8 @@ def evaluate(stream, every: int):
             cos = np.clip(np.sum(prior.normal[nc] * gt_normal[nc], -1), -1, 1)
             results[(backend, alignment)].append(
                 (np.mean(err / gt[c]) if c.any() else np.nan, np.mean(err < 0.05) if c.any() else np.nan,
-                 c.sum() / max((gt > 0).sum(), 1), np.degrees(np.arccos(cos)).mean() if nc.any() else np.nan, seconds)
+                 c.sum() / max((gt > 0).sum(), 1), np.degrees(np.arccos(cos)).mean() if nc.any() else np.nan,
+                 nc.sum() / max(gt_normal_ok.sum(), 1), seconds)
             )
     return {v: np.nanmean(np.array(r), 0) for v, r in results.items()}
 
@@ -73,12 +75,14 @@ def main() -> None:
     sevenscenes = REPO.parent / "shared" / "data" / "7scenes-redkitchen-0000-0399"
     if sevenscenes.is_dir():
         sequences.append(("7-Scenes redkitchen", open_stream(sevenscenes, resize=(320, 240))))
-    print("| sequence | backend | alignment | AbsRel | within 5 cm | coverage | normal error (deg) | s / keyframe |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| sequence | backend | alignment | AbsRel | within 5 cm | coverage | normal error (deg) | normal coverage "
+          "| s / keyframe |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for name, stream in sequences:
-        for (backend, alignment), (absrel, within, coverage, angle, seconds) in evaluate(stream, args.every).items():
+        for (backend, alignment), row in evaluate(stream, args.every).items():
+            absrel, within, coverage, angle, normal_coverage, seconds = row
             print(f"| {name} | {backend} | {alignment} | {absrel:.4f} | {within:.3f} | {coverage:.3f} | {angle:.1f} | "
-                  f"{seconds:.2f} |", flush=True)
+                  f"{normal_coverage:.3f} | {seconds:.2f} |", flush=True)
 
 
 if __name__ == "__main__":
