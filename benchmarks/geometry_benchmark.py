@@ -67,7 +67,7 @@ def main() -> None:
     parser.add_argument("--cache", type=Path, default=REPO / "data" / "bench")
     args = parser.parse_args()
     sequences = []
-    for seed in (0, 1):
+    for seed in (0, 1, 2):
         root = args.cache / f"synthetic-seed{seed}-{args.frames}"
         if not (root / "traj.txt").is_file():
             generate_sequence(root, args.frames, 320, 240, seed)
