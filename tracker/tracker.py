@@ -24,7 +24,6 @@ from tracker.projective import transfer
 from tracker.trajectory_io import interpolate_world_from_cam
 
 LOGGER = logging.getLogger(__name__)
-
 Event = Union[KeyframeEvent, TrackingLost]
 
 
@@ -78,6 +77,8 @@ class Tracker:
         # Frames the keyframe rule removed, also kept relative to the frame after them: (frame, cam_from_world of the
         # removed frame relative to it, fraction of the way from the previous frame to it).
         self.relative_next: dict[int, tuple[int, np.ndarray, float]] = {}
+        # Poses that can no longer change (every frame they depend on has left the window): computed once.
+        self._settled_cam_from_world: dict[int, np.ndarray] = {}
         self.keyframes: set[int] = set()
         self.lost: set[int] = set()
         self.secured: set[int] = set()
@@ -155,26 +156,38 @@ class Tracker:
         """The current estimate of every frame seen so far."""
         count = len(self.timestamps)
         current = {int(self.frame_index[s]): self.cam_from_world[s].numpy() for s in range(self.n)}
-        memo: dict[int, np.ndarray] = {}
+        memo: dict[int, tuple[np.ndarray, bool]] = {}
+        settled = self._settled_cam_from_world
 
-        def cam_from_world(index: int) -> np.ndarray:
+        def resolve(index: int) -> tuple[np.ndarray, bool]:
+            """(cam_from_world, settled): settled when nothing it depends on is still in the window."""
+            if index in settled:
+                return settled[index], True
             if index in memo:
                 return memo[index]
             if index in current:
-                out = current[index]
+                out, fixed = current[index], False
             elif index in self.final_cam_from_world:
-                out = self.final_cam_from_world[index]
+                out, fixed = self.final_cam_from_world[index], True
             elif index in self.relative:
                 ref, rel = self.relative[index]
-                out = rel @ cam_from_world(ref)
+                base, fixed = resolve(ref)
+                out = rel @ base
                 if index in self.relative_next:
                     nxt, rel_next, fraction = self.relative_next[index]
-                    from_next = rel_next @ cam_from_world(nxt)
-                    out = np.linalg.inv(interpolate_world_from_cam(np.linalg.inv(out), np.linalg.inv(from_next), fraction))
+                    other, fixed_next = resolve(nxt)
+                    out = np.linalg.inv(interpolate_world_from_cam(np.linalg.inv(out), np.linalg.inv(rel_next @ other),
+                                                                   fraction))
+                    fixed = fixed and fixed_next
             else:  # never accepted (e.g. a sequence that ended before anything moved)
-                out = self.anchor
-            memo[index] = out
-            return out
+                out, fixed = self.anchor, False
+            if fixed:
+                settled[index] = out
+            memo[index] = (out, fixed)
+            return out, fixed
+
+        def cam_from_world(index: int) -> np.ndarray:
+            return resolve(index)[0]
 
         poses = np.stack([np.linalg.inv(cam_from_world(i)) for i in range(count)]) if count else np.zeros((0, 4, 4))
         return Trajectory(

@@ -35,17 +35,36 @@ def poses_from_fields(fields: np.ndarray) -> np.ndarray:
 
 def interpolate_world_from_cam(a: np.ndarray, b: np.ndarray, fraction) -> np.ndarray:
     """Camera poses `fraction` of the way from a to b (world_from_cam, (..., 4, 4) each, fraction broadcast over the
-    leading axes): the rotation by spherical interpolation, the camera centre linearly."""
-    from scipy.spatial.transform import Rotation
-
+    leading axes): the rotation by spherical interpolation (the shorter way round), the camera centre linearly.
+    Rodrigues' formulas in numpy (the tracker calls this per frame, where scipy's per-call cost dominated); relative
+    rotations within 0.1 rad of a half turn go through scipy."""
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     shape = np.broadcast_shapes(a.shape[:-2], b.shape[:-2], np.shape(fraction))
     a, b = np.broadcast_to(a, shape + (4, 4)).reshape(-1, 4, 4), np.broadcast_to(b, shape + (4, 4)).reshape(-1, 4, 4)
     f = np.broadcast_to(np.asarray(fraction, np.float64), shape).reshape(-1)
-    ra = Rotation.from_matrix(a[:, :3, :3])
-    delta = (ra.inv() * Rotation.from_matrix(b[:, :3, :3])).as_rotvec()  # in a's frame, the shorter way round
+    Ra = a[:, :3, :3]
+    D = np.swapaxes(Ra, 1, 2) @ b[:, :3, :3]  # a -> b, in a's frame
+    angle = np.arccos(np.clip((np.trace(D, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0))
+    vee = np.stack([D[:, 2, 1] - D[:, 1, 2], D[:, 0, 2] - D[:, 2, 0], D[:, 1, 0] - D[:, 0, 1]], -1) / 2  # sin * axis
+    sin = np.sin(angle)
+    scale = np.where(angle < 1e-8, 1.0, angle / np.where(sin > 1e-12, sin, 1.0))
+    rotvec = vee * scale[:, None]
+    near_half_turn = angle > np.pi - 0.1
+    if near_half_turn.any():
+        from scipy.spatial.transform import Rotation
+
+        rotvec[near_half_turn] = Rotation.from_matrix(D[near_half_turn]).as_rotvec()
+    w = rotvec * f[:, None]
+    theta = np.linalg.norm(w, axis=-1)
+    K = np.zeros((len(f), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    K = K - np.swapaxes(K, 1, 2)
+    safe = np.where(theta > 1e-8, theta, 1.0)
+    c1 = np.where(theta > 1e-8, np.sin(theta) / safe, 1.0)
+    c2 = np.where(theta > 1e-8, (1 - np.cos(theta)) / safe**2, 0.5)
+    step = np.eye(3) + c1[:, None, None] * K + c2[:, None, None] * (K @ K)
     out = np.tile(np.eye(4), (len(f), 1, 1))
-    out[:, :3, :3] = (ra * Rotation.from_rotvec(delta * f[:, None])).as_matrix()
+    out[:, :3, :3] = Ra @ step
     out[:, :3, 3] = (1 - f)[:, None] * a[:, :3, 3] + f[:, None] * b[:, :3, 3]
     return out.reshape(shape + (4, 4))
 

@@ -131,3 +131,20 @@ def test_interpolated_pose_follows_rotation_and_centre():
     # batched: one fraction per pose pair
     both = interpolate_world_from_cam(np.stack([a, b]), np.stack([b, a]), np.array([0.25, 1.0]))
     np.testing.assert_allclose(both, np.stack([quarter, a]), atol=1e-12)
+    # against scipy's Slerp on random pairs, half turns included
+    from scipy.spatial.transform import Slerp
+
+    rng = np.random.default_rng(0)
+    ra = Rotation.random(50, random_state=1)
+    rb = ra * Rotation.from_rotvec(rng.normal(size=(50, 3)) * np.r_[np.full(45, 0.5), np.full(5, 1e-3)][:, None])
+    rb = Rotation.concatenate([rb, ra[:3] * Rotation.from_rotvec([[np.pi - 1e-3, 0, 0], [0, np.pi, 0], [0, 0, 0]])])
+    ra = Rotation.concatenate([ra, ra[:3]])
+    poses_a, poses_b = np.tile(np.eye(4), (53, 1, 1)), np.tile(np.eye(4), (53, 1, 1))
+    poses_a[:, :3, :3], poses_b[:, :3, :3] = ra.as_matrix(), rb.as_matrix()
+    fractions = rng.uniform(0, 1, 53)
+    ours = interpolate_world_from_cam(poses_a, poses_b, fractions)[:, :3, :3]
+    for k in range(53):
+        if k == 51:  # an exact half turn: both ways round are the shorter one
+            continue
+        expected = Slerp([0, 1], Rotation.concatenate([ra[k], rb[k]]))([fractions[k]]).as_matrix()[0]
+        np.testing.assert_allclose(ours[k], expected, atol=1e-9)
