@@ -2,8 +2,8 @@
 
 In a new run it starts the front end (tracker and dense-geometry threads) and waits for the first keyframes, from
 which the scene transform is fixed; the store then grows while training goes on, and the window's pose updates move
-the cameras. Replaying a finished run (ns-viewer, ns-export, nerfvo-eval) or fixed poses (the ground-truth oracle, a trajectory file) fill the store
-at once."""
+the cameras. Replaying a finished run (ns-viewer, ns-export, nerfvo-eval) or fixed poses (the ground-truth oracle,
+a trajectory file) fill the store at once."""
 
 from __future__ import annotations
 

@@ -186,10 +186,7 @@ class Tracker:
             memo[index] = (out, fixed)
             return out, fixed
 
-        def cam_from_world(index: int) -> np.ndarray:
-            return resolve(index)[0]
-
-        poses = np.stack([np.linalg.inv(cam_from_world(i)) for i in range(count)]) if count else np.zeros((0, 4, 4))
+        poses = np.stack([np.linalg.inv(resolve(i)[0]) for i in range(count)]) if count else np.zeros((0, 4, 4))
         return Trajectory(
             timestamps=np.array(self.timestamps),
             world_from_cam=poses,
@@ -386,13 +383,16 @@ class Tracker:
         bundle adjustment goes on moving them), or as final (unless keep_pose is False, where the caller has recorded
         it)."""
         index = int(self.frame_index[slot])
+
+        def relative_pose(other: int) -> np.ndarray:  # this slot's cam_from_world in the other slot's camera frame
+            return (self.cam_from_world[slot] @ inverse(self.cam_from_world[other][None])[0]).numpy()
+
         if keep_pose and relative_to is not None:
-            rel = (self.cam_from_world[slot] @ inverse(self.cam_from_world[relative_to][None])[0]).numpy()
-            self.relative[index] = (int(self.frame_index[relative_to]), rel)
+            before = int(self.frame_index[relative_to])
+            self.relative[index] = (before, relative_pose(relative_to))
             if next_to is not None:
-                before, after = int(self.frame_index[relative_to]), int(self.frame_index[next_to])
-                rel_next = (self.cam_from_world[slot] @ inverse(self.cam_from_world[next_to][None])[0]).numpy()
-                self.relative_next[index] = (after, rel_next, (index - before) / (after - before))
+                after = int(self.frame_index[next_to])
+                self.relative_next[index] = (after, relative_pose(next_to), (index - before) / (after - before))
         elif keep_pose:
             self.final_cam_from_world[index] = self.cam_from_world[slot].numpy().copy()
         e = self.num_edges

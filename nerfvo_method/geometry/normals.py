@@ -59,15 +59,17 @@ def robust_smooth_inverse_depth(depth: Float[np.ndarray, "H W"], confidence: Boo
     inverse = np.where(c, 1.0 / np.maximum(depth, 1e-9), 0.0).astype(np.float32)
     k = 2 * int(np.ceil(3 * sigma)) + 1
     blur = lambda x: cv2.GaussianBlur(x, (k, k), sigma, borderType=cv2.BORDER_CONSTANT)  # noqa: E731
-    weight = c.astype(np.float32)
+    plain = c.astype(np.float32)
+    coverage = blur(plain)  # the unweighted mass: the first pass's, and the RMS residual's normaliser
+    weight, mass = plain, coverage
     for iteration in range(iterations + 1):
-        mass = blur(weight)
+        if iteration > 0:
+            mass = blur(weight)
         smooth = blur(inverse * weight) / np.maximum(mass, 1e-6)
         residual = np.abs(inverse - smooth) / np.maximum(smooth, 1e-9)
         if iteration < iterations:
             weight = (c * np.exp(-((residual / tau) ** 2))).astype(np.float32)
-    plain = c.astype(np.float32)
-    rms = np.sqrt(blur(plain * residual**2) / np.maximum(blur(plain), 1e-6))
+    rms = np.sqrt(blur(plain * residual**2) / np.maximum(coverage, 1e-6))
     smoothed = np.where(c & (mass > 0.05) & (smooth > 0), 1.0 / np.maximum(smooth, 1e-9), 0.0)
     return smoothed.astype(np.float32), rms.astype(np.float32)
 
