@@ -41,8 +41,9 @@ class NerfVOModelConfig(NerfactoModelConfig):
     and the scene contraction's L-inf norm as abs().amax(), instead of nerfstudio's torch code (same parameters,
     outputs and gradients; the hash grids fall back to nerfstudio's code when the extension cannot build)."""
     cpu_fused_mlp: bool = True
-    """On the CPU, run the MLPs' hidden layers as oneDNN GEMMs with the bias and ReLU fused (same parameters, outputs
-    and gradients; nerfstudio's code where oneDNN lacks it)."""
+    """On the CPU, when rendering without gradients (evaluation, viewer, export), run the MLPs' hidden layers as
+    oneDNN GEMMs with the bias and ReLU fused (same parameters and outputs; training, and any torch without oneDNN's
+    fused linear, use nerfstudio's code)."""
 
 
 def unshade_normals(shaded):
