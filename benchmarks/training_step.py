@@ -8,12 +8,12 @@ from typing import Optional
 
 
 def make_step(data: Path, profile: str, rays: Optional[int] = None, cpu_hash_encoding: bool = True,
-              priors: bool = False, plain: bool = False):
+              priors: bool = False, plain: bool = False, normal_num_rays: Optional[int] = None):
     """A function running one training iteration (zero grad, loss, backward, optimiser step) of the nerfvo pipeline
     on `data`'s ground-truth poses (poses do not change an iteration's cost), returning (seconds, loss); `rays`
     defaults to the profile's. `priors`: the dataset's depth as the dense prior, so that the depth and normal losses
     run; `plain`: nerfacto's own losses only, no normals rendered. The function's `rays` attribute says how many it
-    uses."""
+    uses. `normal_num_rays`: the model's option of that name (None: the profile's)."""
     import torch
     from nerfstudio.engine.optimizers import Optimizers
 
@@ -30,6 +30,8 @@ def make_step(data: Path, profile: str, rays: Optional[int] = None, cpu_hash_enc
     config.pipeline.model.cpu_hash_encoding = cpu_hash_encoding
     if priors:
         config.pipeline.datamanager.dataparser.dense_prior = "ground-truth"
+    if normal_num_rays is not None:
+        config.pipeline.model.normal_num_rays = normal_num_rays
     if plain:
         config.pipeline.model.predict_normals = False
         config.pipeline.model.depth_loss_mult = config.pipeline.model.normal_loss_mult = 0.0

@@ -169,7 +169,9 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
         if self.frontend is not None:
             self.frontend.raise_if_failed()
         self._sync()
-        sample = self.store.sample(num_rays, self._generator, slots)
+        # Rays with a prior normal first: the model renders the density-gradient normals of the first rays only
+        # (`NerfVOModelConfig.normal_num_rays`).
+        sample = self.store.sample(num_rays, self._generator, slots).normals_first()
         indices = torch.stack([sample.slot, sample.y, sample.x], -1)
         batch = {"image": sample.rgb, "indices": indices}
         if self.dataparser.backend() != "none":

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+from typing import Dict
+
 import torch
 from jaxtyping import Float
+from nerfstudio.cameras.rays import RaySamples
+from nerfstudio.field_components.field_heads import FieldHeadNames
 from nerfstudio.fields.nerfacto_field import NerfactoField
 from torch import Tensor
 
@@ -17,9 +21,32 @@ class NerfVOField(NerfactoField):
     `get_normals` gives nerfstudio's normals: the negative normalised density gradient, in the NeRF's world frame, in
     [-1, 1]. nerfstudio computes them without a graph, so a loss on them would reach the field only through the
     rendering weights; with `differentiable_normals` (set by the model while the normal loss is on) and in training,
-    they keep their graph (second order through the hash grid and the MLP), as MonoSDF's loss needs."""
+    they keep their graph (second order through the hash grid and the MLP), as MonoSDF's loss needs.
+
+    With `normal_num_rays` > 0 (set by the model), training computes the density-gradient and the predicted normals
+    of the first that many rays only (the datamanager puts the rays with a prior normal first); the other rays'
+    normals, predicted and computed, face the camera (minus the ray direction), which makes nerfacto's orientation and
+    predicted-normal losses exactly zero on them, and the model rescales those two losses to the means over the first
+    rays."""
 
     differentiable_normals: bool = False
+    normal_num_rays: int = 0
+
+    def forward(self, ray_samples: RaySamples, compute_normals: bool = False) -> Dict[FieldHeadNames, Tensor]:
+        # ray_samples: (R, S)
+        k = self.normal_num_rays
+        if not (compute_normals and self.training and 0 < k < ray_samples.shape[0] and self.use_pred_normals):
+            return super().forward(ray_samples, compute_normals=compute_normals)
+        with_normals = super().forward(ray_samples[:k], compute_normals=True)
+        self.use_pred_normals = False  # nerfacto's get_outputs reads it per call
+        try:
+            without = super().forward(ray_samples[k:], compute_normals=False)
+        finally:
+            self.use_pred_normals = True
+        # Stand-in: a surface facing the camera, for which both of nerfacto's normal losses are exactly zero.
+        facing = -ray_samples[k:].frustums.directions.detach()
+        without[FieldHeadNames.NORMALS] = without[FieldHeadNames.PRED_NORMALS] = facing
+        return {name: torch.cat([with_normals[name], without[name]]) for name in with_normals}
 
     def get_normals(self) -> Float[Tensor, "*batch 3"]:
         # The gradient asked for is the positions' only: tell the C++ hash grid not to build the table's.

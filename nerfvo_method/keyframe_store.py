@@ -54,6 +54,11 @@ class RaySample:
     """prior unit normals in the camera frame (OpenCV axes)"""
     normal_mask: Bool[torch.Tensor, "R"]
 
+    def normals_first(self) -> "RaySample":
+        """The same rays, those with a confident prior normal first (each group in its drawn order)."""
+        order = torch.argsort((~self.normal_mask).to(torch.uint8), stable=True)
+        return RaySample(**{name: getattr(self, name)[order] for name in self.__dataclass_fields__})
+
 
 class StoreClosed(RuntimeError):
     """Raised to a waiting reader when the producer failed."""

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Type
+from typing import Optional, Type
 from unittest import mock
 
 import torch
@@ -36,6 +36,10 @@ class NerfVOModelConfig(NerfactoModelConfig):
     """Weight of the normal-consistency (MonoSDF) loss against the prior normals."""
     predict_normals: bool = True
     """Render normals from the density gradient (needed by the normal loss)."""
+    normal_num_rays: Optional[int] = None
+    """In training, the density-gradient normals (and the normal loss) of this many rays of each batch only, those
+    with a prior normal first (nerfacto's orientation and predicted-normal losses too, as means over those rays).
+    0: every ray (the paper); None: the profile's (every ray on 'paper', 256 on 'cpu')."""
     cpu_hash_encoding: bool = True
     """On the CPU, run the hash grids (field and proposal networks) with the C++ kernels of `nerfvo_method/hashgrid`
     and the scene contraction's L-inf norm as abs().amax(), instead of nerfstudio's torch code (same parameters,
@@ -79,6 +83,7 @@ class NerfVOModel(NerfactoModel):
             super().populate_modules()
         # The normal loss trains the density through its gradient (second order), not only through the weights.
         self.field.differentiable_normals = self.config.normal_loss_mult > 0 and self.config.predict_normals
+        self.field.normal_num_rays = self.config.normal_num_rays or 0
         # Joint pose optimisation: one SE(3) correction per keyframe slot. Only keyframes out of the tracker's window
         # are refined (those inside take the tracker's updates) and never the first, the gauge. (nerfstudio's
         # `non_trainable_camera_indices` index the batch of requested cameras, not the cameras: with it, the first
@@ -112,6 +117,12 @@ class NerfVOModel(NerfactoModel):
         loss_dict = super().get_loss_dict(outputs, batch, metrics_dict)
         if not self.training:
             return loss_dict
+        rays, k = len(outputs["rgb"]), self.config.normal_num_rays or 0
+        if self.config.predict_normals and 0 < k < rays:
+            # nerfacto averages these over every ray; only the first k have normals (the others' terms are 0).
+            for name in ("orientation_loss", "pred_normal_loss"):
+                if name in loss_dict:
+                    loss_dict[name] = loss_dict[name] * (rays / k)
         if self.config.depth_loss_mult > 0 and "prior_depth" in batch and "directions_norm" in outputs:
             z = batch["prior_depth"].to(self.device)
             mask = batch["prior_depth_mask"].to(self.device) & (z > 0)
@@ -124,6 +135,9 @@ class NerfVOModel(NerfactoModel):
             loss_dict["depth_loss"] = self.config.depth_loss_mult * loss / levels
         if self.config.normal_loss_mult > 0 and "prior_normal" in batch and "normals_world" in outputs:
             mask = batch["prior_normal_mask"].to(self.device)
+            if 0 < k < rays:  # the other rays have no rendered normals
+                mask = mask.clone()
+                mask[k:] = False
             loss_dict["normal_loss"] = self.config.normal_loss_mult * normal_consistency_loss(
                 outputs["normals_world"], batch["prior_normal"].to(self.device), mask
             )

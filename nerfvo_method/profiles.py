@@ -18,30 +18,37 @@ def cuda_available() -> bool:
 
 def apply_cpu_profile(config: "TrainerConfig") -> None:
     """Shrinks nerfacto for a CPU: 8 levels, 2^15 table, 16 samples, (32, 16) proposal samples, hidden width 32,
-    1024 rays per batch, full precision. With so few samples along a ray, the paper's depth-loss variance (1e-3, a
-    standard deviation of 3 % of the scene) is finer than the samples' spacing and the loss never reaches the
-    surface: the depth variance is 1e-2 and its weight 1e-2, and rays end at 4 scene radii (the scene is scaled into
-    the unit box) rather than 1000. Measured on the demo room after 1000 iterations: the rendered depth's median
-    2.47 m against 2.38 m ground truth, 41 % of pixels off by more than 10 cm, against 5.2 m and 87 % with the
-    paper's values and far plane 4, and 131 m with far plane 1000."""
-    model = config.pipeline.model
-    model.num_levels = 8
-    model.log2_hashmap_size = 15
-    model.max_res = 1024
-    model.hidden_dim = 32
-    model.hidden_dim_color = 32
-    model.num_nerf_samples_per_ray = 16
-    model.num_proposal_samples_per_ray = (32, 16)
-    model.far_plane = 4.0
-    model.depth_sigma = 1e-2
-    model.depth_loss_mult = 1e-2
-    model.eval_num_rays_per_chunk = 4096
-    for args in model.proposal_net_args_list:
-        args["log2_hashmap_size"] = min(args.get("log2_hashmap_size", 17), 15)
-    datamanager = config.pipeline.datamanager
-    datamanager.train_num_rays_per_batch = 1024
-    datamanager.eval_num_rays_per_batch = 1024
-    config.viewer.num_rays_per_chunk = 4096
+    1024 rays per batch, full precision, normals (the density gradient, second order under the normal loss) rendered
+    for 256 of the rays, those with a prior normal first. With so few samples along a ray, the paper's depth-loss
+    variance (1e-3, a standard deviation of 3 % of the scene) is finer than the samples' spacing and the loss never
+    reaches the surface: the depth variance is 1e-2 and its weight 1e-2, and rays end at 4 scene radii (the scene is
+    scaled into the unit box) rather than 1000. Measured on the demo room after 1000 iterations: the rendered depth's
+    median 2.47 m against 2.38 m ground truth, 41 % of pixels off by more than 10 cm, against 5.2 m and 87 % with the
+    paper's values and far plane 4, and 131 m with far plane 1000.
+
+    A setting that differs from the method's default (given on the command line) is the user's and is kept; the
+    device (CPU) and full precision are not optional."""
+    from nerfvo_method.method import build_method
+
+    default = build_method().config
+
+    def shrink(target, reference, **values) -> None:
+        for name, value in values.items():
+            if getattr(target, name) == getattr(reference, name):
+                setattr(target, name, value)
+
+    shrink(config.pipeline.model, default.pipeline.model, num_levels=8, log2_hashmap_size=15, max_res=1024,
+           hidden_dim=32, hidden_dim_color=32, num_nerf_samples_per_ray=16, num_proposal_samples_per_ray=(32, 16),
+           far_plane=4.0, depth_sigma=1e-2, depth_loss_mult=1e-2, eval_num_rays_per_chunk=4096)
+    for args, reference in zip(config.pipeline.model.proposal_net_args_list,
+                               default.pipeline.model.proposal_net_args_list):
+        if args.get("log2_hashmap_size") == reference.get("log2_hashmap_size"):
+            args["log2_hashmap_size"] = min(args.get("log2_hashmap_size", 17), 15)
+    if config.pipeline.model.normal_num_rays is None:
+        config.pipeline.model.normal_num_rays = 256
+    shrink(config.pipeline.datamanager, default.pipeline.datamanager, train_num_rays_per_batch=1024,
+           eval_num_rays_per_batch=1024)
+    shrink(config.viewer, default.viewer, num_rays_per_chunk=4096)
     config.mixed_precision = False
     config.machine.device_type = "cpu"
 

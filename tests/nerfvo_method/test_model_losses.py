@@ -140,3 +140,41 @@ def test_a_bad_trajectory_file_is_a_clear_error(tiny_sequence, tmp_path, content
     with pytest.raises(DataError, match=message) as caught:
         _pipeline(tiny_sequence, tmp_path / "run", pose_source="file", poses_file=path, dense_prior="none")
     assert str(path) in str(caught.value)
+
+
+def test_normals_of_the_first_rays_only_give_the_same_losses_over_those_rays(tiny_sequence, tmp_path):
+    """`normal_num_rays` (the CPU profile's): the density gradient of the first rays only, which the datamanager fills
+    with the rays that have a prior normal; colours and depths stay those of the full computation and the normal
+    losses become their means over the first rays."""
+    from nerfvo_method.losses import normal_consistency_loss
+
+    pipeline = _pipeline(tiny_sequence, tmp_path, pose_source="ground-truth", dense_prior="ground-truth")
+    pipeline.train()
+    model, k = pipeline.model, 64
+    ray_bundle, batch = pipeline.datamanager.next_train(0)
+    mask = batch["prior_normal_mask"][:, 0]
+    assert mask.any() and not mask.all()  # the tiny sequence's depth has holes at its far plane
+    assert not (mask[1:] & ~mask[:-1]).any()  # rays with a prior normal first
+    runs = {}
+    for subset in (0, k):
+        model.config.normal_num_rays = model.field.normal_num_rays = subset
+        torch.manual_seed(0)  # the same stratified samples
+        with torch.no_grad():
+            outputs = model(ray_bundle)
+        runs[subset] = outputs, model.get_loss_dict(outputs, batch, model.get_metrics_dict(outputs, batch))
+    (full, full_losses), (part, part_losses) = runs[0], runs[k]
+    assert torch.allclose(full["rgb"], part["rgb"], atol=1e-5)
+    assert torch.allclose(full["depth"], part["depth"], atol=1e-5)
+    assert torch.allclose(full["normals_world"][:k], part["normals_world"][:k], atol=1e-5)
+    facing = -torch.nn.functional.normalize(ray_bundle.directions[k:], dim=-1)
+    assert torch.allclose(part["normals_world"][k:], facing, atol=1e-4)
+    config = model.config
+    expected = {
+        "orientation_loss": config.orientation_loss_mult * full["rendered_orientation_loss"][:k].mean(),
+        "pred_normal_loss": config.pred_normal_loss_mult * full["rendered_pred_normal_loss"][:k].mean(),
+        "normal_loss": config.normal_loss_mult
+        * normal_consistency_loss(full["normals_world"][:k], batch["prior_normal"][:k], batch["prior_normal_mask"][:k]),
+    }
+    for name, value in expected.items():
+        assert torch.isclose(part_losses[name], value, rtol=1e-4), name
+    assert torch.isclose(part_losses["depth_loss"], full_losses["depth_loss"], rtol=1e-5)
