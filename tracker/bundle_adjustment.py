@@ -2,6 +2,11 @@
 
 Variables: a left SE(3) update per free pose, one inverse depth per free patch. The depth block is diagonal, so it
 is eliminated (Schur complement), the reduced pose system is solved by Cholesky, and the depths are back-substituted.
+
+The system is built per pose pair rather than per edge: every edge from frame i into frame j shares j_from_i, and
+its Jacobian for pose i is minus its Jacobian for pose j times Ad(j_from_i). So each edge contributes only its
+pose-j terms (Jj^T W Jj, Jj^T W r, Jj^T W Jd, closed-form Jj), summed per pair, and the pose-i blocks follow per pair
+from the adjoint. `bundle_adjustment_reference.py` holds the per-edge version that this one is tested against.
 """
 
 from __future__ import annotations
@@ -10,8 +15,8 @@ from dataclasses import dataclass
 
 import torch
 
-from tracker.lie import se3_exp
-from tracker.projective import MIN_DEPTH, transfer, transfer_jacobians
+from tracker.lie import adjoint, inverse, se3_exp
+from tracker.projective import MIN_DEPTH
 
 
 @dataclass(frozen=True)
@@ -38,22 +43,39 @@ class BAProblem:
     """(K,) bool: inverse depths that are optimised"""
 
 
-def residuals(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch.Tensor):
-    """Returns r = target - reprojection (E, 2), a validity mask (E,), and what the Jacobians need."""
-    k = problem.edge_patch
-    i = problem.patch_frame[k]
-    j = problem.edge_frame
-    uv_j, point_j, j_from_i = transfer(cam_from_world[i], cam_from_world[j], problem.uv[k], inv_depth[k],
-                                       problem.intrinsics)
-    r = problem.target - uv_j
-    valid = (point_j[:, 2] > MIN_DEPTH * point_j[:, 3]) & torch.isfinite(r).all(-1) & (r.norm(dim=-1) < 128)
-    return r, valid, point_j, j_from_i
-
-
 def robust_weights(r: torch.Tensor, huber: float) -> torch.Tensor:
     """(E, 2) -> (E, 1) Huber weights on the residual's norm."""
     norm = r.norm(dim=-1, keepdim=True)
     return torch.where(norm <= huber, torch.ones_like(norm), huber / norm.clamp_min(1e-12))
+
+
+def _edge_terms(problem: BAProblem, j_from_i: torch.Tensor, inv_depth: torch.Tensor, huber: float):
+    """Per edge: residual r (E, 2), weight w (E, 2) (zero where invalid), Jj (E, 2, 6) and Jd (E, 2); j_from_i is
+    each edge's (E, 4, 4)."""
+    fx, fy, cx, cy = problem.intrinsics
+    k = problem.edge_patch
+    uv, d = problem.uv[k], inv_depth[k]  # (E, 2), (E,)
+    ray = torch.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy, torch.ones_like(d)], -1)  # (E, 3)
+    t = j_from_i[:, :3, 3]  # (E, 3)
+    P = (j_from_i[:, :3, :3] * ray[:, None, :]).sum(-1) + t * d[:, None]  # (E, 3): (X, Y, Z) of (P, d) in j
+    X, Y, Z = P.unbind(-1)
+    iz = 1.0 / torch.where(Z.abs() < 1e-6, torch.full_like(Z, 1e-6), Z)
+    x, y = X * iz, Y * iz
+    r = problem.target - torch.stack([fx * x + cx, fy * y + cy], -1)
+    valid = (Z > MIN_DEPTH * d) & torch.isfinite(r).all(-1) & (r.norm(dim=-1) < 128)
+    r = torch.where(valid[:, None], r, torch.zeros_like(r))
+    w = problem.weight * robust_weights(r, huber) * valid[:, None]
+    zero = torch.zeros_like(x)
+    # d(uv_j)/d(xi_j) for T_j <- Exp(xi_j) T_j, xi = (v, w); and d(uv_j)/d(inverse depth).
+    Jj = torch.stack([
+        torch.stack([fx * d * iz, zero, -fx * x * d * iz, -fx * x * y, fx * (1 + x * x), -fx * y], -1),
+        torch.stack([zero, fy * d * iz, -fy * y * d * iz, -fy * (1 + y * y), fy * x * y, fy * x], -1),
+    ], -2)
+    Jd = torch.stack([fx * iz * (t[:, 0] - x * t[:, 2]), fy * iz * (t[:, 1] - y * t[:, 2])], -1)
+    finite = valid & torch.isfinite(Jj).flatten(1).all(-1) & torch.isfinite(Jd).all(-1)
+    Jj = torch.where(finite[:, None, None], Jj, torch.zeros_like(Jj))
+    Jd = torch.where(finite[:, None], Jd, torch.zeros_like(Jd))
+    return r, w, Jj, Jd
 
 
 def gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch.Tensor,
@@ -61,11 +83,28 @@ def gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_dept
     """One damped Gauss-Newton step. Returns the updated (cam_from_world, inv_depth) and the weighted cost before
     the step."""
     F, K = cam_from_world.shape[0], inv_depth.shape[0]
-    r, valid, point_j, j_from_i = residuals(problem, cam_from_world, inv_depth)
-    Ji, Jj, Jd = transfer_jacobians(point_j, j_from_i, problem.intrinsics)
-    w = problem.weight * robust_weights(r, huber) * valid[:, None]
-    r = torch.where(valid[:, None], r, torch.zeros_like(r))
+    dtype = cam_from_world.dtype
+    k = problem.edge_patch
+    i, j = problem.patch_frame[k], problem.edge_frame
+    pair = j * F + i  # (E,)
+    pair_j_from_i = (cam_from_world[:, None] @ inverse(cam_from_world)[None]).reshape(F * F, 4, 4)  # [j * F + i]
+    r, w, Jj, Jd = _edge_terms(problem, pair_j_from_i[pair], inv_depth, huber)
     cost = (w * r * r).sum()
+
+    # Per edge, pose-j terms only: Jj^T W Jj (E, 6, 6), Jj^T W r (E, 6), Jj^T W Jd (E, 6); depth terms (E,).
+    wJj = w[..., None] * Jj  # (E, 2, 6)
+    Hjj_e = (wJj[..., :, None] * Jj[..., None, :]).sum(1)
+    gj_e = (wJj * r[..., None]).sum(1)
+    ej_e = (wJj * Jd[..., None]).sum(1)
+    C_e = (w * Jd * Jd).sum(-1)
+    gd_e = (w * Jd * r).sum(-1)
+    # Per pose pair: with Ji = -Jj Ad (Ad = Ad(j_from_i)), Hii = Ad^T Hjj Ad, Hij = -Ad^T Hjj, gi = -Ad^T gj.
+    Hjj = torch.zeros(F * F, 6, 6, dtype=dtype).index_add_(0, pair, Hjj_e)
+    gj = torch.zeros(F * F, 6, dtype=dtype).index_add_(0, pair, gj_e)
+    AdT = adjoint(pair_j_from_i).transpose(1, 2)  # (F*F, 6, 6)
+    Hij = -(AdT @ Hjj)
+    Hii = -(Hij @ AdT.transpose(1, 2))
+    gi = -(AdT @ gj[..., None])[..., 0]
 
     # Variable indices: -1 for fixed.
     pose_var = torch.full((F,), -1, dtype=torch.long)
@@ -76,37 +115,32 @@ def gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_dept
     depth_var[free_depths] = torch.arange(len(free_depths))
     P, D = len(free_poses), len(free_depths)
 
-    k = problem.edge_patch
-    vi = pose_var[problem.patch_frame[k]]
-    vj = pose_var[problem.edge_frame]
-    vk = depth_var[k]
-    wJi, wJj, wJd = w[..., None] * Ji, w[..., None] * Jj, w * Jd  # (E, 2, 6), (E, 2, 6), (E, 2)
-
-    B = torch.zeros(P * P, 6, 6, dtype=r.dtype)
-    Ep = torch.zeros(P * max(D, 1), 6, dtype=r.dtype)
-    C = torch.zeros(max(D, 1), dtype=r.dtype)
-    gp = torch.zeros(P, 6, dtype=r.dtype)
-    gd = torch.zeros(max(D, 1), dtype=r.dtype)
-
-    mi, mj, mk = vi >= 0, vj >= 0, vk >= 0
-    Hii = Ji.transpose(1, 2) @ wJi
-    Hjj = Jj.transpose(1, 2) @ wJj
-    Hij = Ji.transpose(1, 2) @ wJj
+    pair_i = torch.arange(F).repeat(F)  # (F*F,): pair p = j * F + i
+    pair_j = torch.arange(F).repeat_interleave(F)
+    vi, vj = pose_var[pair_i], pose_var[pair_j]
+    mi, mj = vi >= 0, vj >= 0
     both = mi & mj
+    B = torch.zeros(P * P, 6, 6, dtype=dtype)
     B.index_add_(
         0,
         torch.cat([(vi * P + vi)[mi], (vj * P + vj)[mj], (vi * P + vj)[both], (vj * P + vi)[both]]),
         torch.cat([Hii[mi], Hjj[mj], Hij[both], Hij[both].transpose(1, 2)]),
     )
-    gp.index_add_(0, vi[mi], (wJi.transpose(1, 2) @ r[..., None])[..., 0][mi])
-    gp.index_add_(0, vj[mj], (wJj.transpose(1, 2) @ r[..., None])[..., 0][mj])
+    gp = torch.zeros(P, 6, dtype=dtype)
+    gp.index_add_(0, torch.cat([vi[mi], vj[mj]]), torch.cat([gi[mi], gj[mj]]))
+
+    Ep = torch.zeros(P * max(D, 1), 6, dtype=dtype)
+    C = torch.zeros(max(D, 1), dtype=dtype)
+    gd = torch.zeros(max(D, 1), dtype=dtype)
     if D:
-        C.index_add_(0, vk[mk], (wJd * Jd).sum(-1)[mk])
-        gd.index_add_(0, vk[mk], (wJd * r).sum(-1)[mk])
-        m = mi & mk
-        Ep.index_add_(0, (vi * D + vk)[m], (Ji.transpose(1, 2) @ wJd[..., None])[..., 0][m])
-        m = mj & mk
-        Ep.index_add_(0, (vj * D + vk)[m], (Jj.transpose(1, 2) @ wJd[..., None])[..., 0][m])
+        vk = depth_var[k]
+        mk = vk >= 0
+        C.index_add_(0, vk[mk], C_e[mk])
+        gd.index_add_(0, vk[mk], gd_e[mk])
+        ei_e = -(AdT[pair] @ ej_e[..., None])[..., 0]  # Ji^T W Jd
+        evi, evj = pose_var[i], pose_var[j]
+        m_i, m_j = (evi >= 0) & mk, (evj >= 0) & mk
+        Ep.index_add_(0, torch.cat([(evi * D + vk)[m_i], (evj * D + vk)[m_j]]), torch.cat([ei_e[m_i], ej_e[m_j]]))
 
     new_poses, new_depth = cam_from_world.clone(), inv_depth.clone()
     if D:

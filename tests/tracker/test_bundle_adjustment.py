@@ -64,3 +64,31 @@ def test_ba_downweights_outliers():
     noisy[:2] = poses[:2]
     est, _, _ = bundle_adjust(problem, noisy, inv_depth.clone(), iterations=20, ep=1e-6, huber=1.0)
     assert (est[:, :3, 3] - poses[:, :3, 3]).abs().max() < 5e-3
+
+
+def test_pairwise_step_matches_the_per_edge_reference():
+    """The step built per pose pair (Ji = -Jj Ad) equals the per-edge reference: random weights, fixed poses and
+    depths, an edge behind its camera (invalid) and one with a huge residual (robust weight)."""
+    from tracker.bundle_adjustment import gauss_newton_step
+    from tracker.bundle_adjustment_reference import gauss_newton_step_reference
+
+    K, poses, uv, inv_depth, patch_frame, edge_patch, edge_frame, target = _synthetic_problem(F=7, M=25, seed=3)
+    g = torch.Generator().manual_seed(4)
+    F = poses.shape[0]
+    noisy = se3_exp(torch.randn(F, 6, generator=g, dtype=torch.float64) * 0.01) @ poses
+    depth = inv_depth * (1 + 0.1 * torch.randn(len(inv_depth), generator=g, dtype=torch.float64))
+    depth[0] = -0.5  # this patch's edges land behind their cameras
+    target = target + torch.randn(target.shape, generator=g, dtype=torch.float64)
+    target[3] += 60.0
+    weight = torch.rand(target.shape, generator=g, dtype=torch.float64)
+    weight[::7] = 0.0
+    pose_free = torch.tensor([False, True, False, True, True, True, True])
+    depth_free = torch.rand(len(depth), generator=g) > 0.2
+    problem = BAProblem(K, uv, patch_frame, edge_patch, edge_frame, target, weight, pose_free, depth_free)
+    for kwargs in ({}, {"lm": 1e-3, "ep": 1e-6, "huber": 1.0}):
+        fast = gauss_newton_step(problem, noisy, depth, **kwargs)
+        slow = gauss_newton_step_reference(problem, noisy, depth, **kwargs)
+        assert (fast[0] - slow[0]).abs().max() < 1e-10
+        assert (fast[1] - slow[1]).abs().max() < 1e-10
+        assert torch.isclose(fast[2], slow[2], rtol=1e-12)
+        assert (fast[0] - noisy).abs().max() > 1e-4 and (fast[1] - depth).abs().max() > 1e-3  # it moved

@@ -1,0 +1,103 @@
+"""The slow reference of `bundle_adjustment.gauss_newton_step`: every edge's Jacobians and Hessian blocks formed one
+by one (batched 2x6 and 6x6 products) and added into the system; the fast step is tested against it.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from tracker.bundle_adjustment import BAProblem, robust_weights
+from tracker.lie import se3_exp
+from tracker.projective import MIN_DEPTH, transfer, transfer_jacobians
+
+
+def residuals(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch.Tensor):
+    """Returns r = target - reprojection (E, 2), a validity mask (E,), and what the Jacobians need."""
+    k = problem.edge_patch
+    i = problem.patch_frame[k]
+    j = problem.edge_frame
+    uv_j, point_j, j_from_i = transfer(cam_from_world[i], cam_from_world[j], problem.uv[k], inv_depth[k],
+                                       problem.intrinsics)
+    r = problem.target - uv_j
+    valid = (point_j[:, 2] > MIN_DEPTH * point_j[:, 3]) & torch.isfinite(r).all(-1) & (r.norm(dim=-1) < 128)
+    return r, valid, point_j, j_from_i
+
+
+def gauss_newton_step_reference(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch.Tensor,
+                      lm: float = 1e-4, ep: float = 1.0, huber: float = 2.0):
+    """One damped Gauss-Newton step, as `bundle_adjustment.gauss_newton_step`."""
+    F, K = cam_from_world.shape[0], inv_depth.shape[0]
+    r, valid, point_j, j_from_i = residuals(problem, cam_from_world, inv_depth)
+    Ji, Jj, Jd = transfer_jacobians(point_j, j_from_i, problem.intrinsics)
+    w = problem.weight * robust_weights(r, huber) * valid[:, None]
+    r = torch.where(valid[:, None], r, torch.zeros_like(r))
+    cost = (w * r * r).sum()
+
+    # Variable indices: -1 for fixed.
+    pose_var = torch.full((F,), -1, dtype=torch.long)
+    free_poses = torch.nonzero(problem.pose_free).flatten()
+    pose_var[free_poses] = torch.arange(len(free_poses))
+    depth_var = torch.full((K,), -1, dtype=torch.long)
+    free_depths = torch.nonzero(problem.depth_free).flatten()
+    depth_var[free_depths] = torch.arange(len(free_depths))
+    P, D = len(free_poses), len(free_depths)
+
+    k = problem.edge_patch
+    vi = pose_var[problem.patch_frame[k]]
+    vj = pose_var[problem.edge_frame]
+    vk = depth_var[k]
+    wJi, wJj, wJd = w[..., None] * Ji, w[..., None] * Jj, w * Jd  # (E, 2, 6), (E, 2, 6), (E, 2)
+
+    B = torch.zeros(P * P, 6, 6, dtype=r.dtype)
+    Ep = torch.zeros(P * max(D, 1), 6, dtype=r.dtype)
+    C = torch.zeros(max(D, 1), dtype=r.dtype)
+    gp = torch.zeros(P, 6, dtype=r.dtype)
+    gd = torch.zeros(max(D, 1), dtype=r.dtype)
+
+    mi, mj, mk = vi >= 0, vj >= 0, vk >= 0
+    Hii = Ji.transpose(1, 2) @ wJi
+    Hjj = Jj.transpose(1, 2) @ wJj
+    Hij = Ji.transpose(1, 2) @ wJj
+    both = mi & mj
+    B.index_add_(
+        0,
+        torch.cat([(vi * P + vi)[mi], (vj * P + vj)[mj], (vi * P + vj)[both], (vj * P + vi)[both]]),
+        torch.cat([Hii[mi], Hjj[mj], Hij[both], Hij[both].transpose(1, 2)]),
+    )
+    gp.index_add_(0, vi[mi], (wJi.transpose(1, 2) @ r[..., None])[..., 0][mi])
+    gp.index_add_(0, vj[mj], (wJj.transpose(1, 2) @ r[..., None])[..., 0][mj])
+    if D:
+        C.index_add_(0, vk[mk], (wJd * Jd).sum(-1)[mk])
+        gd.index_add_(0, vk[mk], (wJd * r).sum(-1)[mk])
+        m = mi & mk
+        Ep.index_add_(0, (vi * D + vk)[m], (Ji.transpose(1, 2) @ wJd[..., None])[..., 0][m])
+        m = mj & mk
+        Ep.index_add_(0, (vj * D + vk)[m], (Jj.transpose(1, 2) @ wJd[..., None])[..., 0][m])
+
+    new_poses, new_depth = cam_from_world.clone(), inv_depth.clone()
+    if D:
+        C = C + lm * C + 1e-4
+        Q = 1.0 / C
+    if P:
+        Bm = B.view(P, P, 6, 6).permute(0, 2, 1, 3).reshape(6 * P, 6 * P)
+        g = gp.reshape(6 * P)
+        if D:
+            Em = Ep.view(P, D, 6).permute(0, 2, 1).reshape(6 * P, D)
+            S = Bm - (Em * Q) @ Em.T
+            y = g - Em @ (Q * gd)
+        else:
+            S, y = Bm, g
+        S = S + torch.diag(lm * torch.diagonal(S) + ep)
+        try:
+            L = torch.linalg.cholesky(S)
+            dx = torch.cholesky_solve(y[:, None], L)[:, 0]
+        except RuntimeError:  # not positive definite (degenerate window): a least-squares step instead
+            dx = torch.linalg.lstsq(S, y[:, None]).solution[:, 0]
+        new_poses[free_poses] = se3_exp(dx.view(P, 6)) @ cam_from_world[free_poses]
+        if D:
+            dd = Q * (gd - Em.T @ dx)
+    elif D:
+        dd = Q * gd
+    if D:
+        new_depth[free_depths] = (inv_depth[free_depths] + dd).clamp(1e-4, 20.0)
+    return new_poses, new_depth, cost
