@@ -78,11 +78,58 @@ def _edge_terms(problem: BAProblem, j_from_i: torch.Tensor, inv_depth: torch.Ten
     return r, w, Jj, Jd
 
 
+def variables(problem: BAProblem):
+    """(pose_var (F,), free_poses (P,), depth_var (K,), free_depths (D,)): each pose's and depth's variable index,
+    -1 where fixed."""
+    F, K = problem.pose_free.shape[0], problem.depth_free.shape[0]
+    pose_var = torch.full((F,), -1, dtype=torch.long)
+    free_poses = torch.nonzero(problem.pose_free).flatten()
+    pose_var[free_poses] = torch.arange(len(free_poses))
+    depth_var = torch.full((K,), -1, dtype=torch.long)
+    free_depths = torch.nonzero(problem.depth_free).flatten()
+    depth_var[free_depths] = torch.arange(len(free_depths))
+    return pose_var, free_poses, depth_var, free_depths
+
+
+def solve(cam_from_world, inv_depth, free_poses, free_depths, B, gp, Ep, C, gd, lm: float, ep: float):
+    """Solves the damped system B (P*P, 6, 6) pose blocks, gp (P, 6), Ep (P*D, 6) pose-depth blocks, C (D,) depth
+    diagonal, gd (D,) by eliminating the depths (Schur complement) and back-substituting them; returns the updated
+    (cam_from_world, inv_depth)."""
+    P, D = len(free_poses), len(free_depths)
+    new_poses, new_depth = cam_from_world.clone(), inv_depth.clone()
+    if D:
+        C = C + lm * C + 1e-4
+        Q = 1.0 / C
+    if P:
+        Bm = B.view(P, P, 6, 6).permute(0, 2, 1, 3).reshape(6 * P, 6 * P)
+        g = gp.reshape(6 * P)
+        if D:
+            Em = Ep.view(P, D, 6).permute(0, 2, 1).reshape(6 * P, D)
+            S = Bm - (Em * Q) @ Em.T
+            y = g - Em @ (Q * gd)
+        else:
+            S, y = Bm, g
+        S = S + torch.diag(lm * torch.diagonal(S) + ep)
+        try:
+            L = torch.linalg.cholesky(S)
+            dx = torch.cholesky_solve(y[:, None], L)[:, 0]
+        except RuntimeError:  # not positive definite (degenerate window): a least-squares step instead
+            dx = torch.linalg.lstsq(S, y[:, None]).solution[:, 0]
+        new_poses[free_poses] = se3_exp(dx.view(P, 6)) @ cam_from_world[free_poses]
+        if D:
+            dd = Q * (gd - Em.T @ dx)
+    elif D:
+        dd = Q * gd
+    if D:
+        new_depth[free_depths] = (inv_depth[free_depths] + dd).clamp(1e-4, 20.0)
+    return new_poses, new_depth
+
+
 def gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch.Tensor,
                       lm: float = 1e-4, ep: float = 1.0, huber: float = 2.0):
     """One damped Gauss-Newton step. Returns the updated (cam_from_world, inv_depth) and the weighted cost before
     the step."""
-    F, K = cam_from_world.shape[0], inv_depth.shape[0]
+    F = cam_from_world.shape[0]
     dtype = cam_from_world.dtype
     k = problem.edge_patch
     i, j = problem.patch_frame[k], problem.edge_frame
@@ -106,13 +153,7 @@ def gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_dept
     Hii = -(Hij @ AdT.transpose(1, 2))
     gi = -(AdT @ gj[..., None])[..., 0]
 
-    # Variable indices: -1 for fixed.
-    pose_var = torch.full((F,), -1, dtype=torch.long)
-    free_poses = torch.nonzero(problem.pose_free).flatten()
-    pose_var[free_poses] = torch.arange(len(free_poses))
-    depth_var = torch.full((K,), -1, dtype=torch.long)
-    free_depths = torch.nonzero(problem.depth_free).flatten()
-    depth_var[free_depths] = torch.arange(len(free_depths))
+    pose_var, free_poses, depth_var, free_depths = variables(problem)
     P, D = len(free_poses), len(free_depths)
 
     pair_i = torch.arange(F).repeat(F)  # (F*F,): pair p = j * F + i
@@ -142,32 +183,7 @@ def gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_dept
         m_i, m_j = (evi >= 0) & mk, (evj >= 0) & mk
         Ep.index_add_(0, torch.cat([(evi * D + vk)[m_i], (evj * D + vk)[m_j]]), torch.cat([ei_e[m_i], ej_e[m_j]]))
 
-    new_poses, new_depth = cam_from_world.clone(), inv_depth.clone()
-    if D:
-        C = C + lm * C + 1e-4
-        Q = 1.0 / C
-    if P:
-        Bm = B.view(P, P, 6, 6).permute(0, 2, 1, 3).reshape(6 * P, 6 * P)
-        g = gp.reshape(6 * P)
-        if D:
-            Em = Ep.view(P, D, 6).permute(0, 2, 1).reshape(6 * P, D)
-            S = Bm - (Em * Q) @ Em.T
-            y = g - Em @ (Q * gd)
-        else:
-            S, y = Bm, g
-        S = S + torch.diag(lm * torch.diagonal(S) + ep)
-        try:
-            L = torch.linalg.cholesky(S)
-            dx = torch.cholesky_solve(y[:, None], L)[:, 0]
-        except RuntimeError:  # not positive definite (degenerate window): a least-squares step instead
-            dx = torch.linalg.lstsq(S, y[:, None]).solution[:, 0]
-        new_poses[free_poses] = se3_exp(dx.view(P, 6)) @ cam_from_world[free_poses]
-        if D:
-            dd = Q * (gd - Em.T @ dx)
-    elif D:
-        dd = Q * gd
-    if D:
-        new_depth[free_depths] = (inv_depth[free_depths] + dd).clamp(1e-4, 20.0)
+    new_poses, new_depth = solve(cam_from_world, inv_depth, free_poses, free_depths, B, gp, Ep, C, gd, lm, ep)
     return new_poses, new_depth, cost
 
 

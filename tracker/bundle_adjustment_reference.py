@@ -6,8 +6,7 @@ from __future__ import annotations
 
 import torch
 
-from tracker.bundle_adjustment import BAProblem, robust_weights
-from tracker.lie import se3_exp
+from tracker.bundle_adjustment import BAProblem, robust_weights, solve, variables
 from tracker.projective import MIN_DEPTH, transfer, transfer_jacobians
 
 
@@ -24,22 +23,16 @@ def residuals(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch
 
 
 def gauss_newton_step_reference(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch.Tensor,
-                      lm: float = 1e-4, ep: float = 1.0, huber: float = 2.0):
+                                lm: float = 1e-4, ep: float = 1.0, huber: float = 2.0):
     """One damped Gauss-Newton step, as `bundle_adjustment.gauss_newton_step`."""
-    F, K = cam_from_world.shape[0], inv_depth.shape[0]
+    F = cam_from_world.shape[0]
     r, valid, point_j, j_from_i = residuals(problem, cam_from_world, inv_depth)
     Ji, Jj, Jd = transfer_jacobians(point_j, j_from_i, problem.intrinsics)
     w = problem.weight * robust_weights(r, huber) * valid[:, None]
     r = torch.where(valid[:, None], r, torch.zeros_like(r))
     cost = (w * r * r).sum()
 
-    # Variable indices: -1 for fixed.
-    pose_var = torch.full((F,), -1, dtype=torch.long)
-    free_poses = torch.nonzero(problem.pose_free).flatten()
-    pose_var[free_poses] = torch.arange(len(free_poses))
-    depth_var = torch.full((K,), -1, dtype=torch.long)
-    free_depths = torch.nonzero(problem.depth_free).flatten()
-    depth_var[free_depths] = torch.arange(len(free_depths))
+    pose_var, free_poses, depth_var, free_depths = variables(problem)
     P, D = len(free_poses), len(free_depths)
 
     k = problem.edge_patch
@@ -74,30 +67,5 @@ def gauss_newton_step_reference(problem: BAProblem, cam_from_world: torch.Tensor
         m = mj & mk
         Ep.index_add_(0, (vj * D + vk)[m], (Jj.transpose(1, 2) @ wJd[..., None])[..., 0][m])
 
-    new_poses, new_depth = cam_from_world.clone(), inv_depth.clone()
-    if D:
-        C = C + lm * C + 1e-4
-        Q = 1.0 / C
-    if P:
-        Bm = B.view(P, P, 6, 6).permute(0, 2, 1, 3).reshape(6 * P, 6 * P)
-        g = gp.reshape(6 * P)
-        if D:
-            Em = Ep.view(P, D, 6).permute(0, 2, 1).reshape(6 * P, D)
-            S = Bm - (Em * Q) @ Em.T
-            y = g - Em @ (Q * gd)
-        else:
-            S, y = Bm, g
-        S = S + torch.diag(lm * torch.diagonal(S) + ep)
-        try:
-            L = torch.linalg.cholesky(S)
-            dx = torch.cholesky_solve(y[:, None], L)[:, 0]
-        except RuntimeError:  # not positive definite (degenerate window): a least-squares step instead
-            dx = torch.linalg.lstsq(S, y[:, None]).solution[:, 0]
-        new_poses[free_poses] = se3_exp(dx.view(P, 6)) @ cam_from_world[free_poses]
-        if D:
-            dd = Q * (gd - Em.T @ dx)
-    elif D:
-        dd = Q * gd
-    if D:
-        new_depth[free_depths] = (inv_depth[free_depths] + dd).clamp(1e-4, 20.0)
+    new_poses, new_depth = solve(cam_from_world, inv_depth, free_poses, free_depths, B, gp, Ep, C, gd, lm, ep)
     return new_poses, new_depth, cost
