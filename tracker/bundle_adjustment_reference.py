@@ -25,7 +25,6 @@ def residuals(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch
 def gauss_newton_step_reference(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch.Tensor,
                                 lm: float = 1e-4, ep: float = 1.0, huber: float = 2.0):
     """One damped Gauss-Newton step, as `bundle_adjustment.gauss_newton_step`."""
-    F = cam_from_world.shape[0]
     r, valid, point_j, j_from_i = residuals(problem, cam_from_world, inv_depth)
     Ji, Jj, Jd = transfer_jacobians(point_j, j_from_i, problem.intrinsics)
     w = problem.weight * robust_weights(r, huber) * valid[:, None]
