@@ -38,13 +38,14 @@ class NerfVOField(NerfactoField):
         if not (compute_normals and self.training and 0 < k < ray_samples.shape[0] and self.use_pred_normals):
             return super().forward(ray_samples, compute_normals=compute_normals)
         with_normals = super().forward(ray_samples[:k], compute_normals=True)
+        rest = ray_samples[k:]
         self.use_pred_normals = False  # nerfacto's get_outputs reads it per call
         try:
-            without = super().forward(ray_samples[k:], compute_normals=False)
+            without = super().forward(rest, compute_normals=False)
         finally:
             self.use_pred_normals = True
         # Stand-in: a surface facing the camera, for which both of nerfacto's normal losses are exactly zero.
-        facing = -ray_samples[k:].frustums.directions.detach()
+        facing = -rest.frustums.directions.detach()
         without[FieldHeadNames.NORMALS] = without[FieldHeadNames.PRED_NORMALS] = facing
         return {name: torch.cat([with_normals[name], without[name]]) for name in with_normals}
 

@@ -117,7 +117,7 @@ class NerfVOModel(NerfactoModel):
         loss_dict = super().get_loss_dict(outputs, batch, metrics_dict)
         if not self.training:
             return loss_dict
-        rays, k = len(outputs["rgb"]), self.config.normal_num_rays or 0
+        rays, k = len(outputs["rgb"]), self.field.normal_num_rays  # the field renders the normals of the first k
         if self.config.predict_normals and 0 < k < rays:
             # nerfacto averages these over every ray; only the first k have normals (the others' terms are 0).
             for name in ("orientation_loss", "pred_normal_loss"):

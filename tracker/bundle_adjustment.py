@@ -5,8 +5,8 @@ is eliminated (Schur complement), the reduced pose system is solved by Cholesky,
 
 The system is built per pose pair rather than per edge: every edge from frame i into frame j shares j_from_i, and
 its Jacobian for pose i is minus its Jacobian for pose j times Ad(j_from_i). So each edge contributes only its
-pose-j terms (Jj^T W Jj, Jj^T W r, Jj^T W Jd, closed-form Jj), summed per pair, and the pose-i blocks follow per pair
-from the adjoint. `bundle_adjustment_reference.py` holds the per-edge version that this one is tested against.
+pose-j terms (Jj^T W Jj, Jj^T W r, Jj^T W Jd, with `projective.target_jacobians`), summed per pair, and the pose-i
+blocks follow per pair from the adjoint. `bundle_adjustment_reference.py` holds the per-edge version that this one is tested against.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import torch
 
 from tracker.lie import adjoint, inverse, se3_exp
-from tracker.projective import MIN_DEPTH
+from tracker.projective import MIN_DEPTH, target_jacobians
 
 
 @dataclass(frozen=True)
@@ -65,13 +65,7 @@ def _edge_terms(problem: BAProblem, j_from_i: torch.Tensor, inv_depth: torch.Ten
     valid = (Z > MIN_DEPTH * d) & torch.isfinite(r).all(-1) & (r.norm(dim=-1) < 128)
     r = torch.where(valid[:, None], r, torch.zeros_like(r))
     w = problem.weight * robust_weights(r, huber) * valid[:, None]
-    zero = torch.zeros_like(x)
-    # d(uv_j)/d(xi_j) for T_j <- Exp(xi_j) T_j, xi = (v, w); and d(uv_j)/d(inverse depth).
-    Jj = torch.stack([
-        torch.stack([fx * d * iz, zero, -fx * x * d * iz, -fx * x * y, fx * (1 + x * x), -fx * y], -1),
-        torch.stack([zero, fy * d * iz, -fy * y * d * iz, -fy * (1 + y * y), fy * x * y, fy * x], -1),
-    ], -2)
-    Jd = torch.stack([fx * iz * (t[:, 0] - x * t[:, 2]), fy * iz * (t[:, 1] - y * t[:, 2])], -1)
+    Jj, Jd = target_jacobians(torch.cat([P, d[:, None]], -1), t, problem.intrinsics)
     finite = valid & torch.isfinite(Jj).flatten(1).all(-1) & torch.isfinite(Jd).all(-1)
     Jj = torch.where(finite[:, None, None], Jj, torch.zeros_like(Jj))
     Jd = torch.where(finite[:, None], Jd, torch.zeros_like(Jd))

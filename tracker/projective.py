@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import torch
 
-from tracker.lie import adjoint, hat, inverse
+from tracker.lie import adjoint, inverse
 
 MIN_DEPTH = 0.05
 """Points closer than this (in tracker units, after transfer) are invalid."""
@@ -33,28 +33,31 @@ def transfer(
     return uv_j, torch.cat([P, inv_depth[:, None]], -1), j_from_i
 
 
+def target_jacobians(point_j: torch.Tensor, t_ji: torch.Tensor, intrinsics: torch.Tensor):
+    """Jacobians of uv_j, in closed form, for a left perturbation T_j <- Exp(xi) T_j of cam_from_world_j (xi = (v, w))
+    and for the inverse depth.
+
+    point_j: (E, 4) homogeneous (X, Y, Z, d) in j; t_ji: (E, 3) the translation of j_from_i. Returns Jj (E, 2, 6),
+    Jd (E, 2). (d(uv)/d(P) [d I, -[P]x] with x = X / Z, y = Y / Z; Jd = d(uv)/d(P) t_ji.)"""
+    fx, fy = intrinsics[0], intrinsics[1]
+    X, Y, Z, d = point_j.unbind(-1)
+    iz = 1.0 / torch.where(Z.abs() < 1e-6, torch.full_like(Z, 1e-6), Z)
+    x, y = X * iz, Y * iz
+    zero = torch.zeros_like(x)
+    Jj = torch.stack([
+        torch.stack([fx * d * iz, zero, -fx * x * d * iz, -fx * x * y, fx * (1 + x * x), -fx * y], -1),
+        torch.stack([zero, fy * d * iz, -fy * y * d * iz, -fy * (1 + y * y), fy * x * y, fy * x], -1),
+    ], -2)
+    Jd = torch.stack([fx * iz * (t_ji[:, 0] - x * t_ji[:, 2]), fy * iz * (t_ji[:, 1] - y * t_ji[:, 2])], -1)
+    return Jj, Jd
+
+
 def transfer_jacobians(point_j: torch.Tensor, j_from_i: torch.Tensor, intrinsics: torch.Tensor):
     """Jacobians of uv_j for left perturbations T <- Exp(xi) T of cam_from_world_i and _j and for the inverse depth.
 
     point_j: (E, 4) homogeneous (X, Y, Z, d) in j; j_from_i: (E, 4, 4). Returns Ji (E, 2, 6), Jj (E, 2, 6),
     Jd (E, 2)."""
-    fx, fy = intrinsics[0], intrinsics[1]
-    X, Y, Z, d = point_j.unbind(-1)
-    Zs = torch.where(Z.abs() < 1e-6, torch.full_like(Z, 1e-6), Z)
-    zeros = torch.zeros_like(X)
-    # d(uv)/d(P), P the 3-D part of the homogeneous point (scale-free: the projection of (P, d) is that of P).
-    Jp = torch.stack(
-        [
-            torch.stack([fx / Zs, zeros, -fx * X / Zs**2], -1),
-            torch.stack([zeros, fy / Zs, -fy * Y / Zs**2], -1),
-        ],
-        -2,
-    )
-    # d(Exp(xi) (P, d))/d(xi) at 0 = [d * I, -[P]x].
-    eye = torch.eye(3, dtype=X.dtype, device=X.device).expand(X.shape[0], 3, 3)
-    dP = torch.cat([d[:, None, None] * eye, -hat(point_j[:, :3])], -1)
-    Jj = Jp @ dP
+    Jj, Jd = target_jacobians(point_j, j_from_i[:, :3, 3], intrinsics)
     # T_j T_i^-1 with T_i <- Exp(xi) T_i becomes T_ji Exp(-xi) = Exp(-Ad(T_ji) xi) T_ji.
     Ji = -Jj @ adjoint(j_from_i)
-    Jd = (Jp @ j_from_i[:, :3, 3:4])[..., 0]
     return Ji, Jj, Jd
