@@ -34,8 +34,8 @@ class TrackerConfig:
     value for Replica and 7-Scenes at 320x240 (DPVO's default, 15, is NeRF-VO's for TUM)."""
     backward_edges: int = 6
     """The new frame's patches connect to this many previous frames (DPVO: the whole lifetime, 13). Old patches always
-    connect to the new frame. 6 measured better than 13 on the benchmark's rooms and as good on 7-Scenes (ATE, two
-    tracker seeds each), with a quarter fewer Lucas-Kanade calls per frame."""
+    connect to the new frame. 6 measured better than 13 on two of the benchmark's three rooms (on the third within
+    1 mm) and as good on 7-Scenes (ATE, two tracker seeds each), with a quarter fewer Lucas-Kanade calls per frame."""
     motion_damping: float = 0.5
     """Damping of the constant-velocity motion model that starts each new pose."""
     init_frames: int = 8
