@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import torch
 
 from tracker.lie import adjoint, inverse, se3_exp
+from tracker.native_kernels import load_kernels
 from tracker.projective import MIN_DEPTH, target_jacobians
 
 
@@ -119,30 +120,45 @@ def solve(cam_from_world, inv_depth, free_poses, free_depths, B, gp, Ep, C, gd, 
     return new_poses, new_depth
 
 
+def _edge_system(problem: BAProblem, pair: torch.Tensor, pair_j_from_i: torch.Tensor, AdT: torch.Tensor,
+                 inv_depth: torch.Tensor, huber: float):
+    """The per-edge work of a step in torch (what `bundle_adjustment_edges.cpp` does in one pass): Hjj (F*F, 6, 6)
+    and gj (F*F, 6) summed per pair p = j * F + i; per edge Ji^T W Jd, Jj^T W Jd (E, 6), Jd^T W Jd, Jd^T W r (E,);
+    the cost sum(w r^2)."""
+    r, w, Jj, Jd = _edge_terms(problem, pair_j_from_i[pair], inv_depth, huber)
+    cost = (w * r * r).sum()
+    wJj = w[..., None] * Jj  # (E, 2, 6)
+    Hjj_e = (wJj[..., :, None] * Jj[..., None, :]).sum(1)  # (E, 6, 6)
+    gj_e = (wJj * r[..., None]).sum(1)
+    ej_e = (wJj * Jd[..., None]).sum(1)
+    ei_e = -(AdT[pair] @ ej_e[..., None])[..., 0]
+    C_e = (w * Jd * Jd).sum(-1)
+    gd_e = (w * Jd * r).sum(-1)
+    NP = pair_j_from_i.shape[0]
+    Hjj = torch.zeros(NP, 6, 6, dtype=r.dtype).index_add_(0, pair, Hjj_e)
+    gj = torch.zeros(NP, 6, dtype=r.dtype).index_add_(0, pair, gj_e)
+    return Hjj, gj, ei_e, ej_e, C_e, gd_e, cost
+
+
 def gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch.Tensor,
-                      lm: float = 1e-4, ep: float = 1.0, huber: float = 2.0):
+                      lm: float = 1e-4, ep: float = 1.0, huber: float = 2.0, use_kernels: bool = True):
     """One damped Gauss-Newton step. Returns the updated (cam_from_world, inv_depth) and the weighted cost before
-    the step."""
+    the step. `use_kernels`: the per-edge work in C++ where it built (`native_kernels`), else in torch."""
     F = cam_from_world.shape[0]
     dtype = cam_from_world.dtype
     k = problem.edge_patch
     i, j = problem.patch_frame[k], problem.edge_frame
     pair = j * F + i  # (E,)
     pair_j_from_i = (cam_from_world[:, None] @ inverse(cam_from_world)[None]).reshape(F * F, 4, 4)  # [j * F + i]
-    r, w, Jj, Jd = _edge_terms(problem, pair_j_from_i[pair], inv_depth, huber)
-    cost = (w * r * r).sum()
-
-    # Per edge, pose-j terms only: Jj^T W Jj (E, 6, 6), Jj^T W r (E, 6), Jj^T W Jd (E, 6); depth terms (E,).
-    wJj = w[..., None] * Jj  # (E, 2, 6)
-    Hjj_e = (wJj[..., :, None] * Jj[..., None, :]).sum(1)
-    gj_e = (wJj * r[..., None]).sum(1)
-    ej_e = (wJj * Jd[..., None]).sum(1)
-    C_e = (w * Jd * Jd).sum(-1)
-    gd_e = (w * Jd * r).sum(-1)
-    # Per pose pair: with Ji = -Jj Ad (Ad = Ad(j_from_i)), Hii = Ad^T Hjj Ad, Hij = -Ad^T Hjj, gi = -Ad^T gj.
-    Hjj = torch.zeros(F * F, 6, 6, dtype=dtype).index_add_(0, pair, Hjj_e)
-    gj = torch.zeros(F * F, 6, dtype=dtype).index_add_(0, pair, gj_e)
     AdT = adjoint(pair_j_from_i).transpose(1, 2)  # (F*F, 6, 6)
+    kernels = load_kernels() if use_kernels else None
+    if kernels is not None:  # the same terms, in one C++ pass
+        Hjj, gj, ei_e, ej_e, C_e, gd_e, cost = kernels.edge_system(
+            problem.uv[k], inv_depth[k], problem.target, problem.weight, pair, pair_j_from_i, AdT,
+            problem.intrinsics, float(huber), MIN_DEPTH)
+    else:
+        Hjj, gj, ei_e, ej_e, C_e, gd_e, cost = _edge_system(problem, pair, pair_j_from_i, AdT, inv_depth, huber)
+    # Per pose pair: with Ji = -Jj Ad (Ad = Ad(j_from_i)), Hii = Ad^T Hjj Ad, Hij = -Ad^T Hjj, gi = -Ad^T gj.
     Hij = -(AdT @ Hjj)
     Hii = -(Hij @ AdT.transpose(1, 2))
     gi = -(AdT @ gj[..., None])[..., 0]
@@ -172,7 +188,6 @@ def gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_dept
         mk = vk >= 0
         C.index_add_(0, vk[mk], C_e[mk])
         gd.index_add_(0, vk[mk], gd_e[mk])
-        ei_e = -(AdT[pair] @ ej_e[..., None])[..., 0]  # Ji^T W Jd
         evi, evj = pose_var[i], pose_var[j]
         m_i, m_j = (evi >= 0) & mk, (evj >= 0) & mk
         Ep.index_add_(0, torch.cat([(evi * D + vk)[m_i], (evj * D + vk)[m_j]]), torch.cat([ei_e[m_i], ej_e[m_j]]))

@@ -27,8 +27,8 @@ def gauss_newton_step_reference(problem: BAProblem, cam_from_world: torch.Tensor
     """One damped Gauss-Newton step, as `bundle_adjustment.gauss_newton_step`."""
     r, valid, point_j, j_from_i = residuals(problem, cam_from_world, inv_depth)
     Ji, Jj, Jd = transfer_jacobians(point_j, j_from_i, problem.intrinsics)
+    r = torch.where(valid[:, None], r, torch.zeros_like(r))  # (first: a non-finite residual would poison w)
     w = problem.weight * robust_weights(r, huber) * valid[:, None]
-    r = torch.where(valid[:, None], r, torch.zeros_like(r))
     cost = (w * r * r).sum()
 
     pose_var, free_poses, depth_var, free_depths = variables(problem)

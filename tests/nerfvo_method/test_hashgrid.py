@@ -101,7 +101,7 @@ def test_off_the_cpu_or_in_half_precision_it_is_nerfstudios_code(monkeypatch):
 
 
 def test_disabled_build_falls_back_to_the_torch_path(monkeypatch):
-    monkeypatch.setattr(extension, "_state", {})
+    monkeypatch.setattr(extension.EXTENSION, "_state", {})
     monkeypatch.setenv(extension.DISABLE_ENV, "torch")
     assert extension.load_extension() is None
     ref, ours = _pair(*CONFIGS[3])

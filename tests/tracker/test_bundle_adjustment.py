@@ -1,9 +1,11 @@
 from __future__ import annotations
 
+import pytest
 import torch
 
 from tracker.bundle_adjustment import BAProblem, bundle_adjust
 from tracker.lie import inverse, se3_exp
+from tracker.native_kernels import DISABLE_ENV, EXTENSION, load_kernels
 from tracker.projective import transfer
 
 
@@ -66,9 +68,13 @@ def test_ba_downweights_outliers():
     assert (est[:, :3, 3] - poses[:, :3, 3]).abs().max() < 5e-3
 
 
-def test_pairwise_step_matches_the_per_edge_reference():
-    """The step built per pose pair (Ji = -Jj Ad) equals the per-edge reference: random weights, fixed poses and
-    depths, an edge behind its camera (invalid) and one with a huge residual (robust weight)."""
+@pytest.mark.parametrize("use_kernels", [True, False], ids=["cpp", "torch"])
+def test_pairwise_step_matches_the_per_edge_reference(use_kernels):
+    """The step built per pose pair (Ji = -Jj Ad), with its per-edge work in C++ or in torch, equals the per-edge
+    reference: random weights, fixed poses and depths, an edge behind its camera (invalid), one with a large residual
+    (robust weight), one beyond 128 px and one not finite (both invalid)."""
+    if use_kernels and load_kernels() is None:
+        pytest.skip("the C++ bundle adjustment kernel did not build here (see the install's native-build.log)")
     from tracker.bundle_adjustment import gauss_newton_step
     from tracker.bundle_adjustment_reference import gauss_newton_step_reference
 
@@ -80,15 +86,29 @@ def test_pairwise_step_matches_the_per_edge_reference():
     depth[0] = -0.5  # this patch's edges land behind their cameras
     target = target + torch.randn(target.shape, generator=g, dtype=torch.float64)
     target[3] += 60.0
+    target[5] += 200.0
+    target[6, 0] = float("nan")
     weight = torch.rand(target.shape, generator=g, dtype=torch.float64)
     weight[::7] = 0.0
     pose_free = torch.tensor([False, True, False, True, True, True, True])
     depth_free = torch.rand(len(depth), generator=g) > 0.2
     problem = BAProblem(K, uv, patch_frame, edge_patch, edge_frame, target, weight, pose_free, depth_free)
     for kwargs in ({}, {"lm": 1e-3, "ep": 1e-6, "huber": 1.0}):
-        fast = gauss_newton_step(problem, noisy, depth, **kwargs)
+        fast = gauss_newton_step(problem, noisy, depth, use_kernels=use_kernels, **kwargs)
         slow = gauss_newton_step_reference(problem, noisy, depth, **kwargs)
         assert (fast[0] - slow[0]).abs().max() < 1e-10
         assert (fast[1] - slow[1]).abs().max() < 1e-10
         assert torch.isclose(fast[2], slow[2], rtol=1e-12)
         assert (fast[0] - noisy).abs().max() > 1e-4 and (fast[1] - depth).abs().max() > 1e-3  # it moved
+
+
+def test_disabled_kernels_fall_back_to_torch(monkeypatch):
+    monkeypatch.setattr(EXTENSION, "_state", {})
+    monkeypatch.setenv(DISABLE_ENV, "torch")
+    assert load_kernels() is None
+    K, poses, uv, inv_depth, patch_frame, edge_patch, edge_frame, target = _synthetic_problem(F=4, M=10, seed=1)
+    weight = torch.ones_like(target)
+    problem = BAProblem(K, uv, patch_frame, edge_patch, edge_frame, target, weight,
+                        torch.tensor([False, True, True, True]), torch.ones(len(inv_depth), dtype=torch.bool))
+    poses_out, depth_out, _ = bundle_adjust(problem, poses, inv_depth * 1.1, iterations=3)
+    assert torch.isfinite(poses_out).all() and torch.isfinite(depth_out).all()

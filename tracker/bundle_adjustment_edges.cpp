@@ -1,0 +1,119 @@
+// Bundle adjustment's per-edge work in one pass: the residual, robust weight and closed-form Jacobians of every
+// edge (as `bundle_adjustment._edge_terms` and `projective.target_jacobians`), summed per pose pair, so that no
+// (E, 2, 6, 6) temporaries are formed. The torch code in bundle_adjustment.py is the reference this is tested against.
+//
+// Shapes (float64 unless said otherwise):
+//   uv        [E, 2]  the patch centre of each edge in its source frame i (pixels)
+//   inv_depth [E]     the patch's inverse depth d
+//   target    [E, 2]  where the correspondence operator puts it in frame j
+//   weight    [E, 2]  the operator's confidence
+//   pair      [E]     int64: the edge's pose pair p = j * F + i
+//   j_from_i  [NP, 4, 4]  per pair
+//   adT       [NP, 6, 6]  per pair: Ad(j_from_i)^T
+//   intrinsics [4]    fx fy cx cy
+// Outputs:
+//   Hjj [NP, 6, 6], gj [NP, 6]: per pair, sums of Jj^T W Jj and Jj^T W r over its edges
+//   ei, ej [E, 6]: Ji^T W Jd and Jj^T W Jd of each edge (Ji = -Jj Ad(j_from_i))
+//   C, gd [E]: Jd^T W Jd and Jd^T W r of each edge
+//   cost []: sum of w r^2
+// An edge is valid where its point lies in front of camera j (Z > min_depth * d) and its residual is finite and
+// under 128 px; an invalid edge gets zero residual and weight. Jacobians that are not finite are zeroed.
+#include <torch/extension.h>
+
+#include <cmath>
+#include <vector>
+
+namespace {
+
+std::vector<torch::Tensor> edge_system(torch::Tensor uv, torch::Tensor inv_depth, torch::Tensor target,
+                                       torch::Tensor weight, torch::Tensor pair, torch::Tensor j_from_i,
+                                       torch::Tensor adT, torch::Tensor intrinsics, double huber, double min_depth) {
+  TORCH_CHECK(uv.dtype() == torch::kFloat64 && pair.dtype() == torch::kInt64, "edge_system: float64 / int64 inputs");
+  uv = uv.contiguous();
+  inv_depth = inv_depth.contiguous();
+  target = target.contiguous();
+  weight = weight.contiguous();
+  pair = pair.contiguous();
+  j_from_i = j_from_i.contiguous();
+  adT = adT.contiguous();
+  intrinsics = intrinsics.contiguous();
+  const int64_t E = uv.size(0), NP = j_from_i.size(0);
+  auto options = uv.options();
+  auto Hjj = torch::zeros({NP, 6, 6}, options);
+  auto gj = torch::zeros({NP, 6}, options);
+  auto ei = torch::zeros({E, 6}, options);
+  auto ej = torch::zeros({E, 6}, options);
+  auto C = torch::zeros({E}, options);
+  auto gd = torch::zeros({E}, options);
+  const double* k = intrinsics.data_ptr<double>();
+  const double fx = k[0], fy = k[1], cx = k[2], cy = k[3];
+  const double* puv = uv.data_ptr<double>();
+  const double* pd = inv_depth.data_ptr<double>();
+  const double* pt = target.data_ptr<double>();
+  const double* pw = weight.data_ptr<double>();
+  const int64_t* pp = pair.data_ptr<int64_t>();
+  const double* T = j_from_i.data_ptr<double>();
+  const double* A = adT.data_ptr<double>();
+  double* H = Hjj.data_ptr<double>();
+  double* g = gj.data_ptr<double>();
+  double* pei = ei.data_ptr<double>();
+  double* pej = ej.data_ptr<double>();
+  double* pC = C.data_ptr<double>();
+  double* pgd = gd.data_ptr<double>();
+  double cost = 0.0;
+
+  for (int64_t e = 0; e < E; ++e) {
+    const int64_t p = pp[e];
+    TORCH_CHECK(p >= 0 && p < NP, "edge_system: pair index out of range");
+    const double* M = T + 16 * p;
+    const double d = pd[e];
+    const double ray[3] = {(puv[2 * e] - cx) / fx, (puv[2 * e + 1] - cy) / fy, 1.0};
+    const double t[3] = {M[3], M[7], M[11]};
+    double P[3];
+    for (int a = 0; a < 3; ++a) P[a] = M[4 * a] * ray[0] + M[4 * a + 1] * ray[1] + M[4 * a + 2] * ray[2] + t[a] * d;
+    const double Z = P[2];
+    const double iz = 1.0 / (std::abs(Z) < 1e-6 ? 1e-6 : Z);
+    const double x = P[0] * iz, y = P[1] * iz;
+    double r[2] = {pt[2 * e] - (fx * x + cx), pt[2 * e + 1] - (fy * y + cy)};
+    const double rn = std::sqrt(r[0] * r[0] + r[1] * r[1]);
+    const bool valid = Z > min_depth * d && std::isfinite(r[0]) && std::isfinite(r[1]) && rn < 128.0;
+    if (!valid) continue;  // zero residual and weight: contributes nothing
+    const double robust = rn <= huber ? 1.0 : huber / std::max(rn, 1e-12);
+    const double w[2] = {pw[2 * e] * robust, pw[2 * e + 1] * robust};
+    cost += w[0] * r[0] * r[0] + w[1] * r[1] * r[1];
+    double J[2][6] = {
+        {fx * d * iz, 0.0, -fx * x * d * iz, -fx * x * y, fx * (1 + x * x), -fx * y},
+        {0.0, fy * d * iz, -fy * y * d * iz, -fy * (1 + y * y), fy * x * y, fy * x},
+    };
+    const double Jd[2] = {fx * iz * (t[0] - x * t[2]), fy * iz * (t[1] - y * t[2])};
+    bool finite = std::isfinite(Jd[0]) && std::isfinite(Jd[1]);
+    for (int a = 0; a < 2 && finite; ++a)
+      for (int b = 0; b < 6; ++b) finite = finite && std::isfinite(J[a][b]);
+    if (!finite) continue;  // Jacobians zeroed: only the cost above remains
+    double* Hp = H + 36 * p;
+    double* gp = g + 6 * p;
+    double ejv[6];
+    for (int a = 0; a < 6; ++a) {
+      const double wa0 = w[0] * J[0][a], wa1 = w[1] * J[1][a];
+      for (int b = 0; b < 6; ++b) Hp[6 * a + b] += wa0 * J[0][b] + wa1 * J[1][b];
+      gp[a] += wa0 * r[0] + wa1 * r[1];
+      ejv[a] = wa0 * Jd[0] + wa1 * Jd[1];
+      pej[6 * e + a] = ejv[a];
+    }
+    const double* Ap = A + 36 * p;
+    for (int a = 0; a < 6; ++a) {
+      double s = 0.0;
+      for (int b = 0; b < 6; ++b) s += Ap[6 * a + b] * ejv[b];
+      pei[6 * e + a] = -s;
+    }
+    pC[e] = w[0] * Jd[0] * Jd[0] + w[1] * Jd[1] * Jd[1];
+    pgd[e] = w[0] * Jd[0] * r[0] + w[1] * Jd[1] * r[1];
+  }
+  return {Hjj, gj, ei, ej, C, gd, torch::tensor(cost, options)};
+}
+
+}  // namespace
+
+PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
+  m.def("edge_system", &edge_system, "Bundle adjustment's per-edge terms summed per pose pair (CPU, float64)");
+}
