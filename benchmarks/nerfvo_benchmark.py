@@ -2,7 +2,7 @@
 `ns-train nerfvo` and scored with `nerfvo-eval`; the mean of N runs (training seeds) with their spread.
 
     .venv/bin/python benchmarks/nerfvo_benchmark.py [--sequences synthetic-seed0 ...] [--variants nerfvo sparse ...]
-        [--runs 1] [--iterations 1000] [--eval-frames 125] [--out outputs/benchmark]
+        [--runs 1] [--iterations 1000] [--eval-frames 125] [--out outputs/benchmark] [--table-only]
 
 Sequences: `synthetic-seedN` (generated 300-frame rooms, cached in data/bench) and `7scenes` (the frames in
 ../shared/data, 320x240), or a path. Variants (see VARIANTS): the defaults, no dense depth (patch depths only), no
@@ -20,6 +20,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -98,7 +99,7 @@ def colmap_trajectory(data: Path, out: Path) -> Path:
 
 def run_one(data: Path, variant: str, seed: int, args, out: Path) -> dict:
     run_root = out / "runs"
-    name = f"{data.name}-{variant}-s{seed}"
+    name = run_name(data, variant, seed)
     extra = list(VARIANTS[variant])
     if variant == "colmap-nerfacto":
         extra += [PARSER + "poses-file", str(colmap_trajectory(data, out))]
@@ -122,6 +123,16 @@ def run_one(data: Path, variant: str, seed: int, args, out: Path) -> dict:
     return json.loads((run_dir / "metrics" / "metrics.json").read_text())
 
 
+def run_name(data: Path, variant: str, seed: int) -> str:
+    return f"{data.name}-{variant}-s{seed}"
+
+
+def finished_run(data: Path, variant: str, seed: int, out: Path) -> Optional[dict]:
+    """The metrics of a run already in OUT, or None."""
+    path = out / "runs" / run_name(data, variant, seed) / "nerfvo" / "run" / "metrics" / "metrics.json"
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
 def value(metrics: dict, path) -> float:
     for key in path:
         if not isinstance(metrics, dict) or metrics.get(key) is None:
@@ -139,13 +150,20 @@ def main() -> None:
     parser.add_argument("--eval-frames", type=int, default=125)
     parser.add_argument("--cache", type=Path, default=REPO / "data" / "bench")
     parser.add_argument("--out", type=Path, default=REPO / "outputs" / "benchmark")
+    parser.add_argument("--table-only", action="store_true",
+                        help="print the table of the runs already in OUT, running nothing (missing runs left out)")
     args = parser.parse_args()
     header = "| sequence | variant | runs | " + " | ".join(c[0] for c in COLUMNS) + " |"
     rows = [header, "| " + " | ".join(["---"] * (3 + len(COLUMNS))) + " |"]
     for sequence in args.sequences:
         data = resolve_sequence(sequence, args.cache)
         for variant in args.variants:
-            runs = [run_one(data, variant, 42 + k, args, args.out) for k in range(args.runs)]
+            if args.table_only:
+                runs = [m for m in (finished_run(data, variant, 42 + k, args.out) for k in range(args.runs)) if m]
+                if not runs:
+                    continue
+            else:
+                runs = [run_one(data, variant, 42 + k, args, args.out) for k in range(args.runs)]
             cells = []
             for _, path, scale, fmt in COLUMNS:
                 v = np.array([value(m, path) * scale for m in runs])

@@ -40,9 +40,10 @@ class KLTOperator:
     levels: int = 3
     forward_backward_px: float = 1.0
     outside_margin: float = 30.0
-    """Lucas-Kanade is not run for a patch whose start lies farther than this (pixels) outside the target image: on
-    the seed-0 benchmark room 34 % of all starts lay over 16 px outside and none of them came back inside with a
-    passing forward-backward check (4 in 10,000 from just outside the border did)."""
+    """Lucas-Kanade is not run for a patch whose start lies farther than this (pixels) outside the target image. On
+    the seed-0 benchmark room 34 % of all 518,000 starts lay over 16 px outside, and the share of them that came back
+    inside with a passing forward-backward check rounded to 0.0000 (of the starts just outside the border, 4 in
+    10,000)."""
 
     def prepare(self, image_rgb: np.ndarray) -> FrameImage:
         return FrameImage(grey=cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY))

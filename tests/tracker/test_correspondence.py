@@ -1,0 +1,36 @@
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from tracker.correspondence import KLTOperator
+
+
+def _textured_pair(shift=(3.0, -2.0), seed=0):
+    """A smooth random texture (320x240) and the same shifted by `shift` pixels."""
+    rng = np.random.default_rng(seed)
+    base = cv2.GaussianBlur(rng.uniform(0, 255, (240, 320)).astype(np.float32), (0, 0), 2.0)
+    base = cv2.normalize(base, None, 0, 255, cv2.NORM_MINMAX)
+    M = np.float32([[1, 0, shift[0]], [0, 1, shift[1]]])
+    moved = cv2.warpAffine(base, M, (320, 240), borderMode=cv2.BORDER_REFLECT)
+    rgb = lambda a: np.repeat(a.astype(np.uint8)[..., None], 3, 2)
+    return rgb(base), rgb(moved)
+
+
+def test_klt_finds_the_shift_and_skips_starts_far_outside(monkeypatch):
+    """Points inside get the shift with weight; a start far outside the target image gets no weight and is never
+    handed to Lucas-Kanade, and the backward check sees only forward tracks that succeeded."""
+    op = KLTOperator()
+    a, b = _textured_pair()
+    src, dst = op.prepare(a), op.prepare(b)
+    uv = np.array([[100.0, 100.0], [160.0, 120.0], [220.0, 140.0], [150.0, 60.0]])
+    guess = uv.copy()
+    guess[3] = [-op.outside_margin - 40.0, 60.0]  # a patch whose reprojection left the view
+    calls = []
+    lk = KLTOperator._lk
+    monkeypatch.setattr(KLTOperator, "_lk", lambda self, s, t, p, g: calls.append(len(p)) or lk(self, s, t, p, g))
+    delta, weight = op.correct(src, dst, uv, guess)
+    np.testing.assert_allclose((guess + delta)[:3], uv[:3] + [3.0, -2.0], atol=0.1)
+    assert (weight[:3] > 0.3).all()
+    assert (weight[3] == 0).all() and (delta[3] == 0).all()
+    assert calls == [3, 3]  # forward for the three inside, backward for the three that tracked
