@@ -155,6 +155,7 @@ def main() -> None:
     args = parser.parse_args()
     header = "| sequence | variant | runs | " + " | ".join(c[0] for c in COLUMNS) + " |"
     rows = [header, "| " + " | ".join(["---"] * (3 + len(COLUMNS))) + " |"]
+    views: set[int] = set()
     for sequence in args.sequences:
         data = resolve_sequence(sequence, args.cache)
         for variant in args.variants:
@@ -164,6 +165,7 @@ def main() -> None:
                     continue
             else:
                 runs = [run_one(data, variant, 42 + k, args, args.out) for k in range(args.runs)]
+            views.update(int(v) for v in (value(m, ("novel_views", "frames")) for m in runs) if np.isfinite(v))
             cells = []
             for _, path, scale, fmt in COLUMNS:
                 v = np.array([value(m, path) * scale for m in runs])
@@ -175,7 +177,10 @@ def main() -> None:
                     cells.append(f"{v[0]:{fmt}}")
             rows.append(f"| {sequence} | {variant} | {len(runs)} | " + " | ".join(cells) + " |")
             print(rows[-1], flush=True)
-    print(f"\n{args.iterations} mapping iterations, {args.eval_frames} evaluation views per run\n")
+    if args.table_only:  # what the runs in OUT were made with
+        print(f"\nevaluation views per run: {sorted(views) or '-'}\n")
+    else:
+        print(f"\n{args.iterations} mapping iterations, {args.eval_frames} evaluation views per run\n")
     print("\n".join(rows))
 
 

@@ -20,6 +20,7 @@ import numpy as np
 from dataparsers.detect import open_stream
 from dataparsers.synthetic.writer import generate_sequence
 from tracker.config import TrackerConfig
+from tracker.native_kernels import load_kernels
 from tracker.tracker import Tracker
 from tracker.trajectory_io import ate_rmse
 
@@ -59,6 +60,7 @@ def main() -> None:
     config = replace(TrackerConfig(), keyframe_threshold=args.keyframe_threshold)
     rows = ["| sequence | frames | nerfvo ATE (m) | nerfvo fps | keyframes | lost | COLMAP ATE (m) | COLMAP registered | COLMAP fps |",
             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    load_kernels()  # built (or found) before any timing
     for name, stream in sequences(args.frames, args.cache):
         ate, fps, keyframes, lost = run_tracker(stream, config)
         colmap = ["-", "-", "-"]
