@@ -3,10 +3,13 @@
 `run_tracker` is the child's whole life: it reads the frames (as fast as it can or at a camera's rate), tracks them
 and puts typed messages on a queue: the tracker's events, `TrajectorySnapshot`s every PUBLISH_EVERY frames and at the
 end, and `TrackingFailed` if something stops it. Ctrl-C is the parent's to handle (the child ignores SIGINT and
-stops when the parent sets `stop`)."""
+stops when the parent sets `stop`). A parent killed without stopping it (SIGTERM, SIGKILL) is noticed by the child,
+which then exits instead of tracking on, or waiting forever on a full queue that nobody reads."""
 
 from __future__ import annotations
 
+import os
+import queue
 import signal
 import time
 from dataclasses import dataclass
@@ -40,6 +43,27 @@ class TrackingFailed:
     """Names the frame or file and the problem."""
 
 
+class ParentGone(Exception):
+    """The process that started the tracker has died."""
+
+
+def sender(out, parent: int, poll_seconds: float = 1.0):
+    """`put(item)` onto the bounded queue `out`, which raises ParentGone instead of blocking on a full queue once the
+    process `parent` is no longer this process's parent (it died; the child was re-parented)."""
+
+    def put(item) -> None:
+        while True:
+            try:
+                out.put(item, timeout=poll_seconds)
+                return
+            except queue.Full:
+                if os.getppid() != parent:
+                    out.cancel_join_thread()  # nothing will read what is buffered: do not wait for it at exit
+                    raise ParentGone from None
+
+    return put
+
+
 def run_tracker(stream, config: TrackerConfig, run_dir: Path, fps: Optional[float], out, stop) -> None:
     """Tracks `stream` (a `FrameStream` without open video handles) and reports on `out` (a multiprocessing queue)."""
     import torch
@@ -48,17 +72,22 @@ def run_tracker(stream, config: TrackerConfig, run_dir: Path, fps: Optional[floa
     from tracker.tracker import Tracker
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    parent = os.getppid()
+    put = sender(out, parent)
     torch.set_num_threads(1)  # small operations: threads would only fight the trainer's
     tracker = Tracker(config, stream.intrinsics.as_array())
     start = time.perf_counter()
 
     def snapshot(save: bool, final: bool = False, trajectory: Optional[Trajectory] = None) -> None:
-        out.put(TrajectorySnapshot(trajectory or tracker.trajectory(), time.perf_counter() - start, save, final))
+        put(TrajectorySnapshot(trajectory or tracker.trajectory(), time.perf_counter() - start, save, final))
 
     try:
         for i, record in enumerate(stream.records):
             if stop.is_set():
                 break
+            if os.getppid() != parent:
+                out.cancel_join_thread()
+                return  # the parent died: nobody will read what we track
             if fps:
                 delay = start + i / fps - time.perf_counter()
                 if delay > 0:
@@ -69,17 +98,24 @@ def run_tracker(stream, config: TrackerConfig, run_dir: Path, fps: Optional[floa
                 raise DataError(f"{err} (the poses before it are in {Path(run_dir) / 'trajectory_tracking.txt'})") \
                     from None
             for event in tracker(record.timestamp, image):
-                out.put(event)
+                put(event)
             if (i + 1) % PUBLISH_EVERY == 0:
                 snapshot(save=(i + 1) % SAVE_EVERY == 0)
         trajectory, last = tracker.terminate()
         for event in last:
-            out.put(event)
+            put(event)
         snapshot(save=True, final=True, trajectory=trajectory)
+    except ParentGone:
+        return
     except BaseException as err:  # noqa: BLE001 - everything reaches the parent as a message
         if tracker.timestamps:
             try:
                 snapshot(save=True)  # keep what was tracked
+            except ParentGone:
+                return
             except Exception:  # noqa: BLE001 - the failure itself is what must be reported
                 pass
-        out.put(TrackingFailed(str(err) or type(err).__name__))
+        try:
+            put(TrackingFailed(str(err) or type(err).__name__))
+        except ParentGone:
+            return
