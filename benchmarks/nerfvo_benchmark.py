@@ -110,7 +110,7 @@ def run_one(data: Path, variant: str, seed: int, args, out: Path) -> dict:
              "--vis", "tensorboard", "--machine.seed", str(seed), "--steps-per-eval-image", "1000000",
              "--steps-per-eval-batch", "1000000", "--steps-per-eval-all-images", "1000000",
              "--logging.local-writer.max-log-size", "0", *extra]
-    run_dir = run_root / name / "nerfvo" / "run"
+    run_dir = run_directory(data, variant, seed, out)
     if not (run_dir / "metrics" / "metrics.json").is_file():
         result = subprocess.run(train, capture_output=True, text=True)
         if result.returncode != 0:
@@ -127,9 +127,14 @@ def run_name(data: Path, variant: str, seed: int) -> str:
     return f"{data.name}-{variant}-s{seed}"
 
 
+def run_directory(data: Path, variant: str, seed: int, out: Path) -> Path:
+    """Where `ns-train` writes the run (under OUT/runs)."""
+    return out / "runs" / run_name(data, variant, seed) / "nerfvo" / "run"
+
+
 def finished_run(data: Path, variant: str, seed: int, out: Path) -> Optional[dict]:
     """The metrics of a run already in OUT, or None."""
-    path = out / "runs" / run_name(data, variant, seed) / "nerfvo" / "run" / "metrics" / "metrics.json"
+    path = run_directory(data, variant, seed, out) / "metrics" / "metrics.json"
     return json.loads(path.read_text()) if path.is_file() else None
 
 

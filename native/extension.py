@@ -52,11 +52,6 @@ class CppExtension:
             self._state["module"] = module
             return module
 
-    def forget(self) -> None:
-        """Drops the cached result, so that the next `load` decides again (tests)."""
-        with self._lock:
-            self._state.clear()
-
 
 def _put_ninja_on_path() -> None:
     """torch builds with the `ninja` on PATH; pip installs ours beside the interpreter, which an un-activated

@@ -58,7 +58,6 @@ def sender(out, parent: int, poll_seconds: float = 1.0):
                 return
             except queue.Full:
                 if os.getppid() != parent:
-                    out.cancel_join_thread()  # nothing will read what is buffered: do not wait for it at exit
                     raise ParentGone from None
 
     return put
@@ -66,13 +65,19 @@ def sender(out, parent: int, poll_seconds: float = 1.0):
 
 def run_tracker(stream, config: TrackerConfig, run_dir: Path, fps: Optional[float], out, stop) -> None:
     """Tracks `stream` (a `FrameStream` without open video handles) and reports on `out` (a multiprocessing queue)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        _track(stream, config, run_dir, fps, out, stop, parent=os.getppid())
+    except ParentGone:
+        out.cancel_join_thread()  # nothing will read what is buffered: do not wait for it at exit
+
+
+def _track(stream, config: TrackerConfig, run_dir: Path, fps: Optional[float], out, stop, parent: int) -> None:
     import torch
 
     from dataparsers.stream import DataError
     from tracker.tracker import Tracker
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    parent = os.getppid()
     put = sender(out, parent)
     torch.set_num_threads(1)  # small operations: threads would only fight the trainer's
     tracker = Tracker(config, stream.intrinsics.as_array())
@@ -86,8 +91,7 @@ def run_tracker(stream, config: TrackerConfig, run_dir: Path, fps: Optional[floa
             if stop.is_set():
                 break
             if os.getppid() != parent:
-                out.cancel_join_thread()
-                return  # the parent died: nobody will read what we track
+                raise ParentGone  # nobody will read what we track
             if fps:
                 delay = start + i / fps - time.perf_counter()
                 if delay > 0:
@@ -106,16 +110,13 @@ def run_tracker(stream, config: TrackerConfig, run_dir: Path, fps: Optional[floa
             put(event)
         snapshot(save=True, final=True, trajectory=trajectory)
     except ParentGone:
-        return
+        raise
     except BaseException as err:  # noqa: BLE001 - everything reaches the parent as a message
         if tracker.timestamps:
             try:
                 snapshot(save=True)  # keep what was tracked
             except ParentGone:
-                return
+                raise
             except Exception:  # noqa: BLE001 - the failure itself is what must be reported
                 pass
-        try:
-            put(TrackingFailed(str(err) or type(err).__name__))
-        except ParentGone:
-            return
+        put(TrackingFailed(str(err) or type(err).__name__))

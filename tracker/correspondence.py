@@ -29,6 +29,11 @@ class CorrespondenceOperator(Protocol):
         the target frame -> (delta (E, 2), weight (E, 2)): the correspondence is uv_reprojected + delta."""
 
 
+def _within(uv: np.ndarray, w: int, h: int, margin: float = 0.0) -> np.ndarray:
+    """(E,) whether each (E, 2) point lies inside a w x h image grown by `margin` pixels on every side (NaN: no)."""
+    return (uv[:, 0] >= -margin) & (uv[:, 0] <= w - 1 + margin) & (uv[:, 1] >= -margin) & (uv[:, 1] <= h - 1 + margin)
+
+
 @dataclass
 class KLTOperator:
     """Pyramidal Lucas-Kanade (OpenCV) started at the current reprojection, with a forward-backward check.
@@ -68,14 +73,12 @@ class KLTOperator:
         # Lucas-Kanade runs only where it can succeed: not from a start over `outside_margin` px outside the target
         # image (a patch that has left the view), and the backward check not where the forward track failed (those
         # edges get no weight anyway). The per-point work is most of an OpenCV call (about 7 us a point, 0.8 ms at 96).
-        m = self.outside_margin
-        start_inside = (guess[:, 0] >= -m) & (guess[:, 0] <= w - 1 + m) & (guess[:, 1] >= -m) & (guess[:, 1] <= h - 1 + m)
+        start_inside = _within(guess, w, h, self.outside_margin)
         forward, ok, err = np.full((n, 2), np.nan), np.zeros(n, bool), np.full(n, np.inf)
         track = np.flatnonzero(start_inside)
         if len(track):
             forward[track], ok[track], err[track] = self._lk(source, target, uv_source[track], guess[track])
-        inside = (forward[:, 0] >= 0) & (forward[:, 0] <= w - 1) & (forward[:, 1] >= 0) & (forward[:, 1] <= h - 1)
-        forward_good = ok & inside & np.isfinite(forward).all(1)
+        forward_good = ok & _within(forward, w, h) & np.isfinite(forward).all(1)
         backward, ok_back = np.full((n, 2), np.nan), np.zeros(n, bool)
         check = np.flatnonzero(forward_good)
         if len(check):
