@@ -1,12 +1,13 @@
 """Correspondence operators: for each edge (a patch of frame i seen in frame j), a 2-D correction of the patch
 centre's current reprojection and a 2-D confidence weight, as DPVO's update operator predicts them.
 
-`KLTOperator` is the classical default; a learned operator implements the same `CorrespondenceOperator` protocol."""
+`KLTOperator` is the classical default; a learned operator implements the same `CorrespondenceOperator` protocol.
+Both see all of a frame's new edges at once, grouped in pairs of frames, as DPVO's operator sees its whole graph."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, Sequence
 
 import cv2
 import numpy as np
@@ -24,14 +25,16 @@ class CorrespondenceOperator(Protocol):
     def prepare(self, image_rgb: np.ndarray) -> FrameImage:
         """Per-frame work done once (features, pyramids)."""
 
-    def correct(self, source: FrameImage, target: FrameImage, uv_source: np.ndarray, uv_reprojected: np.ndarray):
-        """uv_source (E, 2) patch centres in the source frame, uv_reprojected (E, 2) their current reprojections in
-        the target frame -> (delta (E, 2), weight (E, 2)): the correspondence is uv_reprojected + delta."""
+    def correct(self, sources: Sequence[FrameImage], targets: Sequence[FrameImage], uv_source: np.ndarray,
+                uv_reprojected: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """P pairs of frames (sources[p] -> targets[p]); uv_source (P, M, 2) the patch centres in each source frame,
+        uv_reprojected (P, M, 2) their current reprojections in its target frame -> (delta (P, M, 2), weight
+        (P, M, 2)): the correspondence is uv_reprojected + delta."""
 
 
 def _within(uv: np.ndarray, w: int, h: int, margin: float = 0.0) -> np.ndarray:
-    """(E,) whether each (E, 2) point lies inside a w x h image grown by `margin` pixels on every side (NaN: no)."""
-    return (uv[:, 0] >= -margin) & (uv[:, 0] <= w - 1 + margin) & (uv[:, 1] >= -margin) & (uv[:, 1] <= h - 1 + margin)
+    """(...,) whether each (..., 2) point lies inside a w x h image grown by `margin` pixels on every side (NaN: no)."""
+    return (uv[..., 0] >= -margin) & (uv[..., 0] <= w - 1 + margin) & (uv[..., 1] >= -margin) & (uv[..., 1] <= h - 1 + margin)
 
 
 @dataclass
@@ -49,7 +52,6 @@ class KLTOperator:
     the seed-0 benchmark room 34 % of all 518,000 starts lay over 16 px outside, and the share of them that came back
     inside with a passing forward-backward check rounded to 0.0000 (of the starts just outside the border, 4 in
     10,000)."""
-
     def prepare(self, image_rgb: np.ndarray) -> FrameImage:
         return FrameImage(grey=cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY))
 
@@ -63,32 +65,39 @@ class KLTOperator:
         )
         return out.reshape(-1, 2).astype(np.float64), status.reshape(-1).astype(bool), err.reshape(-1)
 
-    def correct(self, source: FrameImage, target: FrameImage, uv_source: np.ndarray, uv_reprojected: np.ndarray):
-        n = len(uv_source)
-        if n == 0:
-            return np.zeros((0, 2)), np.zeros((0, 2))
+    def _track_pair(self, source: FrameImage, target: FrameImage, uv: np.ndarray, guess: np.ndarray):
+        """One pair: (forward (M, 2), forward ok (M,), error (M,), backward (M, 2), backward ok (M,)), NaN / False /
+        inf where Lucas-Kanade was not run: not from a start over `outside_margin` px outside the target image (a
+        patch that has left the view), and the backward check not where the forward track failed (those edges get
+        no weight anyway). The per-point work is most of an OpenCV call (about 7 us a point, 0.8 ms at 96)."""
         h, w = target.grey.shape
-        guess = np.where(np.isfinite(uv_reprojected), uv_reprojected, uv_source)
-        guess = np.clip(guess, -w, 2 * w)
-        # Lucas-Kanade runs only where it can succeed: not from a start over `outside_margin` px outside the target
-        # image (a patch that has left the view), and the backward check not where the forward track failed (those
-        # edges get no weight anyway). The per-point work is most of an OpenCV call (about 7 us a point, 0.8 ms at 96).
-        start_inside = _within(guess, w, h, self.outside_margin)
-        forward, ok, err = np.full((n, 2), np.nan), np.zeros(n, bool), np.full(n, np.inf)
-        track = np.flatnonzero(start_inside)
+        m = len(uv)
+        forward, ok, err = np.full((m, 2), np.nan), np.zeros(m, bool), np.full(m, np.inf)
+        track = np.flatnonzero(_within(guess, w, h, self.outside_margin))
         if len(track):
-            forward[track], ok[track], err[track] = self._lk(source, target, uv_source[track], guess[track])
+            forward[track], ok[track], err[track] = self._lk(source, target, uv[track], guess[track])
         forward_good = ok & _within(forward, w, h) & np.isfinite(forward).all(1)
-        backward, ok_back = np.full((n, 2), np.nan), np.zeros(n, bool)
+        backward, ok_back = np.full((m, 2), np.nan), np.zeros(m, bool)
         check = np.flatnonzero(forward_good)
         if len(check):
-            backward[check], ok_back[check], _ = self._lk(target, source, forward[check], uv_source[check])
-        fb = np.linalg.norm(backward - uv_source, axis=1)
+            backward[check], ok_back[check], _ = self._lk(target, source, forward[check], uv[check])
+        return forward, forward_good, err, backward, ok_back
+
+    def correct(self, sources, targets, uv_source, uv_reprojected):
+        P, M = uv_source.shape[:2]
+        if P * M == 0:
+            return np.zeros((P, M, 2)), np.zeros((P, M, 2))
+        h, w = targets[0].grey.shape
+        guess = np.where(np.isfinite(uv_reprojected), uv_reprojected, uv_source)
+        guess = np.clip(guess, -w, 2 * w)
+        tracks = [self._track_pair(*pair) for pair in zip(sources, targets, uv_source, guess)]
+        forward, forward_good, err, backward, ok_back = (np.stack(part) for part in zip(*tracks))
+        fb = np.linalg.norm(backward - uv_source, axis=-1)
         good = forward_good & ok_back & (fb < self.forward_backward_px)
         # (bounded first: LK returns huge or non-finite values for the patches it lost, masked out by `good` anyway)
         fb_bounded = np.minimum(np.nan_to_num(fb, nan=1e3), 1e3)
         err_bounded = np.clip(np.nan_to_num(err, nan=1e3, posinf=1e3), 0.0, 1e3)
         confidence = np.exp(-((fb_bounded / self.forward_backward_px) ** 2)) * np.exp(-err_bounded / 20.0)
         weight = np.where(good, confidence, 0.0)
-        delta = np.where(good[:, None], forward - guess, 0.0)
-        return delta, np.repeat(weight[:, None], 2, 1)
+        delta = np.where(good[..., None], forward - guess, 0.0)
+        return delta, np.repeat(weight[..., None], 2, -1)

@@ -200,7 +200,7 @@ class Tracker:
         """(enough correspondences to the last accepted frame, median flow above the motion probe's bound)."""
         slot = self.n - 1
         uv = self.uv[slot].numpy()
-        delta, weight = self.operator.correct(self.images[slot], frame, uv, uv)
+        delta, weight = (a[0] for a in self.operator.correct([self.images[slot]], [frame], uv[None], uv[None]))
         good = weight[:, 0] > 0
         if good.sum() < self.config.min_good_edges:
             return False, False
@@ -248,24 +248,9 @@ class Tracker:
                                self.inv_depth[src, patch], self.intrinsics)
         return guess.numpy().reshape(len(pairs), M, 2)
 
-    def _measure(self, src: int, dst: int, guess: np.ndarray) -> int:
-        """Adds the edges from the patches of slot src into slot dst (guess: their current reprojections);
-        returns how many got weight."""
-        uv = self.uv[src]
-        delta, weight = self.operator.correct(self.images[src], self.images[dst], uv.numpy(), guess)
-        m = len(uv)
-        e = self.num_edges
-        if e + m > len(self.edge_src):
-            raise RuntimeError("edge buffer full")  # cannot happen with the window's bounds
-        self.edge_src[e : e + m] = self.frame_index[src]
-        self.edge_patch[e : e + m] = np.arange(m)
-        self.edge_dst[e : e + m] = self.frame_index[dst]
-        self.edge_target[e : e + m] = guess + delta
-        self.edge_weight[e : e + m] = weight
-        self.num_edges += m
-        return int((weight[:, 0] > 0).sum())
-
     def _add_edges(self, new: int) -> int:
+        """Measures the edges of the new slot (the patches of the last `patch_lifetime` slots into it, its own patches
+        into the last `backward_edges` slots) in one call of the operator; returns how many got weight."""
         pairs = []
         for slot in range(max(0, new - self.config.patch_lifetime), new):
             pairs.append((slot, new))
@@ -273,8 +258,21 @@ class Tracker:
                 pairs.append((new, slot))
         if not pairs:
             return 0
-        guesses = self._reprojections(pairs)
-        return sum(self._measure(a, b, g) for (a, b), g in zip(pairs, guesses))
+        guess = self._reprojections(pairs)  # (P, M, 2)
+        src, dst = np.array(pairs).T
+        delta, weight = self.operator.correct([self.images[a] for a in src], [self.images[b] for b in dst],
+                                              self.uv[src].numpy(), guess)
+        P, M = guess.shape[:2]
+        e, m = self.num_edges, P * M
+        if e + m > len(self.edge_src):
+            raise RuntimeError("edge buffer full")  # cannot happen with the window's bounds
+        self.edge_src[e : e + m] = np.repeat(self.frame_index[src], M)
+        self.edge_patch[e : e + m] = np.tile(np.arange(M), P)
+        self.edge_dst[e : e + m] = np.repeat(self.frame_index[dst], M)
+        self.edge_target[e : e + m] = (guess + delta).reshape(m, 2)
+        self.edge_weight[e : e + m] = weight.reshape(m, 2)
+        self.num_edges += m
+        return int((weight[..., 0] > 0).sum())
 
     def _remove_edges(self, keep: np.ndarray) -> None:
         count = int(keep.sum())

@@ -29,8 +29,29 @@ def test_klt_finds_the_shift_and_skips_starts_far_outside(monkeypatch):
     calls = []
     lk = KLTOperator._lk
     monkeypatch.setattr(KLTOperator, "_lk", lambda self, s, t, p, g: calls.append(len(p)) or lk(self, s, t, p, g))
-    delta, weight = op.correct(src, dst, uv, guess)
+    delta, weight = (a[0] for a in op.correct([src], [dst], uv[None], guess[None]))
     np.testing.assert_allclose((guess + delta)[:3], uv[:3] + [3.0, -2.0], atol=0.1)
     assert (weight[:3] > 0.3).all()
     assert (weight[3] == 0).all() and (delta[3] == 0).all()
     assert calls == [3, 3]  # forward for the three inside, backward for the three that tracked
+
+
+def test_pairs_at_once_give_what_pairs_one_by_one_give():
+    """The batched call over several pairs of frames equals one call per pair."""
+    frames = [_textured_pair(shift=(s, -s), seed=int(s)) for s in (1.0, 2.0, 3.0)]
+    op = serial = KLTOperator()
+    sources = [op.prepare(a) for a, _ in frames]
+    targets = [op.prepare(b) for _, b in frames]
+    rng = np.random.default_rng(0)
+    uv = rng.uniform([20, 20], [300, 220], (3, 50, 2))
+    guess = uv + rng.normal(0, 0.5, uv.shape)
+    delta, weight = op.correct(sources, targets, uv, guess)
+    assert delta.shape == weight.shape == (3, 50, 2)
+    for p in range(3):
+        d, w = serial.correct(sources[p : p + 1], targets[p : p + 1], uv[p : p + 1], guess[p : p + 1])
+        np.testing.assert_array_equal(d[0], delta[p])
+        np.testing.assert_array_equal(w[0], weight[p])
+    shift = np.array([[1.0, -1.0], [2.0, -2.0], [3.0, -3.0]])[:, None]
+    good = weight[..., 0] > 0
+    assert good.mean() > 0.9
+    np.testing.assert_allclose((guess + delta)[good], (uv + shift)[good], atol=0.1)
