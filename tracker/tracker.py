@@ -22,6 +22,7 @@ from tracker.lie import inverse, se3_exp, se3_log
 from tracker.patches import select_patches
 from tracker.projective import transfer
 from tracker.trajectory_io import interpolate_world_from_cam
+from tracker.two_view import two_view_start
 
 LOGGER = logging.getLogger(__name__)
 Event = Union[KeyframeEvent, TrackingLost]
@@ -120,6 +121,7 @@ class Tracker:
         good = self._add_edges(self.n - 1)
         if not self.initialized:
             if self.n >= self.config.init_frames:
+                self._start_from_two_views()
                 self._optimise(self.config.init_iterations)
                 self.initialized = True
                 LOGGER.info("tracker initialised on %d frames", self.n)
@@ -228,6 +230,33 @@ class Tracker:
             self.inv_depth[slot] = recent.median()
         else:
             self.inv_depth[slot] = torch.from_numpy(1.0 + 0.05 * self.rng.standard_normal(self.config.patches_per_frame))
+
+    def _start_from_two_views(self) -> None:
+        """Before the initial bundle adjustment: the relative pose of the first and last initial frames and the first
+        frame's inverse depths from their correspondences (`two_view`); the frames between placed along that motion in
+        proportion to their index, every other patch at the median inverse depth. Left flat (DPVO's start) where the
+        two views are degenerate."""
+        first, last = 0, self.n - 1
+        e = self.num_edges
+        use = ((self.edge_src[:e] == self.frame_index[first]) & (self.edge_dst[:e] == self.frame_index[last])
+               & (self.edge_weight[:e, 0] > 0))
+        patch = self.edge_patch[:e][use]
+        start = two_view_start(self.uv[first, patch].numpy(), self.edge_target[:e][use], self.intrinsics.numpy())
+        if start is None:
+            LOGGER.info("initialisation: the two views are degenerate; bundle adjustment starts from flat depths")
+            return
+        base = self.cam_from_world[first].clone()
+        xi = se3_log(torch.from_numpy(start.last_from_first)[None])[0]
+        span = float(self.frame_index[last] - self.frame_index[first])
+        for slot in range(first + 1, last + 1):
+            fraction = float(self.frame_index[slot] - self.frame_index[first]) / span
+            self.cam_from_world[slot] = se3_exp(fraction * xi[None])[0] @ base
+        triangulated = torch.from_numpy(start.inv_depth)
+        median = float(torch.nanmedian(triangulated))
+        self.inv_depth[first + 1 : last + 1] = median
+        self.inv_depth[first] = median
+        self.inv_depth[first, torch.from_numpy(patch)] = torch.where(torch.isfinite(triangulated), triangulated, median)
+        LOGGER.info("initialisation: two-view start from %d triangulated patches", start.inliers)
 
     def _motion_model(self, slot: int) -> torch.Tensor:
         """DPVO's damped constant velocity: Exp(damping * Log(P1 P2^-1)) P1 (P1, P2 the last two poses)."""
