@@ -42,6 +42,11 @@ class TrackerConfig:
     """Frames collected (with enough motion) before initialisation."""
     motion_probe_px: float = 2.0
     """Before initialisation, a frame whose median flow to the last accepted frame is below this is skipped."""
+    init_two_view_gain: float = 0.1
+    """Initialisation runs bundle adjustment from flat depths (DPVO's start) and from a two-view estimate (essential
+    matrix, triangulated depths); the second is kept where its cost is lower by this fraction. Where both reach the
+    same minimum (7-Scenes: cost 341.1 from each) DPVO's start stays; the flat start's local minimum on the seed-2
+    room cost 467 against 352."""
     init_iterations: int = 12
     """Bundle adjustment iterations at initialisation and at the end."""
     iterations: int = 2

@@ -121,8 +121,7 @@ class Tracker:
         good = self._add_edges(self.n - 1)
         if not self.initialized:
             if self.n >= self.config.init_frames:
-                self._start_from_two_views()
-                self._optimise(self.config.init_iterations)
+                self._initialise()
                 self.initialized = True
                 LOGGER.info("tracker initialised on %d frames", self.n)
                 # The initial frames older than the first one the keyframe rule will test are keyframes now.
@@ -231,7 +230,25 @@ class Tracker:
         else:
             self.inv_depth[slot] = torch.from_numpy(1.0 + 0.05 * self.rng.standard_normal(self.config.patches_per_frame))
 
-    def _start_from_two_views(self) -> None:
+    def _initialise(self) -> None:
+        """The initial bundle adjustment, run twice: from DPVO's flat start and from the two-view start; the two-view
+        result is kept where its cost is lower by `init_two_view_gain`. Either can settle in a local minimum: the flat start on the seed-2 benchmark room
+        (cost 379 with exact correspondences, against 0 from the two-view start), the two-view start where its
+        essential matrix is off (small baselines)."""
+        n = self.n
+        flat = self.cam_from_world[:n].clone(), self.inv_depth[:n].clone()
+        cost_flat = self._optimise(self.config.init_iterations)
+        result_flat = self.cam_from_world[:n].clone(), self.inv_depth[:n].clone()
+        self.cam_from_world[:n], self.inv_depth[:n] = flat
+        if not self._start_from_two_views():
+            self.cam_from_world[:n], self.inv_depth[:n] = result_flat
+            return
+        cost_two_view = self._optimise(self.config.init_iterations)
+        LOGGER.info("initialisation: cost %.4g from flat depths, %.4g from two views", cost_flat, cost_two_view)
+        if not cost_two_view < (1.0 - self.config.init_two_view_gain) * cost_flat:
+            self.cam_from_world[:n], self.inv_depth[:n] = result_flat
+
+    def _start_from_two_views(self) -> bool:
         """Before the initial bundle adjustment: the relative pose of the first and last initial frames and the first
         frame's inverse depths from their correspondences (`two_view`); the frames between placed along that motion in
         proportion to their index, every other patch at the median inverse depth. Left flat (DPVO's start) where the
@@ -244,7 +261,7 @@ class Tracker:
         start = two_view_start(self.uv[first, patch].numpy(), self.edge_target[:e][use], self.intrinsics.numpy())
         if start is None:
             LOGGER.info("initialisation: the two views are degenerate; bundle adjustment starts from flat depths")
-            return
+            return False
         base = self.cam_from_world[first].clone()
         xi = se3_log(torch.from_numpy(start.last_from_first)[None])[0]
         span = float(self.frame_index[last] - self.frame_index[first])
@@ -257,6 +274,7 @@ class Tracker:
         self.inv_depth[first] = median
         self.inv_depth[first, torch.from_numpy(patch)] = torch.where(torch.isfinite(triangulated), triangulated, median)
         LOGGER.info("initialisation: two-view start from %d triangulated patches", start.inliers)
+        return True
 
     def _motion_model(self, slot: int) -> torch.Tensor:
         """DPVO's damped constant velocity: Exp(damping * Log(P1 P2^-1)) P1 (P1, P2 the last two poses)."""
@@ -335,17 +353,19 @@ class Tracker:
             depth_free=torch.ones(n * M, dtype=torch.bool),
         )
 
-    def _optimise(self, iterations: int) -> None:
+    def _optimise(self, iterations: int) -> float:
+        """Runs bundle adjustment over the window; returns the cost of its last linearisation (inf: no edges)."""
         n, M = self.n, self.config.patches_per_frame
         problem = self._problem()
         if len(problem.edge_patch) == 0:
-            return
-        poses, inv_depth, _ = bundle_adjust(
+            return float("inf")
+        poses, inv_depth, cost = bundle_adjust(
             problem, self.cam_from_world[:n].clone(), self.inv_depth[:n].reshape(n * M).clone(),
             iterations=iterations, huber=self.config.huber_px, ep=self.config.pose_damping,
         )
         self.cam_from_world[:n] = poses
         self.inv_depth[:n] = inv_depth.reshape(n, M)
+        return float(cost)
 
     def _step_is_sane(self, previous: torch.Tensor) -> bool:
         """Rejects a bundle adjustment result that moved an old (well-constrained) pose wildly."""

@@ -38,7 +38,9 @@ def two_view_start(uv_first: np.ndarray, uv_last: np.ndarray, intrinsics, min_po
     E, mask = cv2.findEssentialMat(a, b, K, method=cv2.USAC_MAGSAC, prob=0.999, threshold=threshold_px)
     if E is None or E.shape != (3, 3) or mask is None or int(mask.sum()) < min_points:
         return None
-    inliers, R, t, mask = cv2.recoverPose(E, a, b, K, mask=mask.copy())
+    # (a large distanceThresh: OpenCV's default, 50 baselines, leaves out as "at infinity" the points of a room seen
+    # over the few centimetres between the initial frames)
+    inliers, R, t, mask, _ = cv2.recoverPose(E[:3], a, b, K, distanceThresh=1e3, mask=mask.copy())
     if inliers < min_points:
         return None
     P1 = K @ np.hstack([np.eye(3), np.zeros((3, 1))])
