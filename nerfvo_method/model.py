@@ -127,10 +127,14 @@ class NerfVOModel(NerfactoModel):
             z = batch["prior_depth"].to(self.device)
             mask = batch["prior_depth_mask"].to(self.device) & (z > 0)
             distance = z * outputs["directions_norm"]  # z-depth -> distance along the ray
-            levels = len(outputs["weights_list"])
-            loss = sum(
-                depth_kl_loss(w, s.frustums.starts, s.frustums.ends, distance, mask, self.config.depth_sigma)
-                for w, s in zip(outputs["weights_list"], outputs["ray_samples_list"])
+            # Every sampling level (the proposal networks' and the field's) in one evaluation: the samples of all
+            # levels side by side, so the per-ray sum covers all levels and its mean over rays is the sum of the
+            # levels' means (the same loss as one call per level, with a third of the operations).
+            samples = outputs["ray_samples_list"]
+            levels = len(samples)
+            loss = depth_kl_loss(
+                torch.cat(outputs["weights_list"], dim=-2), torch.cat([s.frustums.starts for s in samples], dim=-2),
+                torch.cat([s.frustums.ends for s in samples], dim=-2), distance, mask, self.config.depth_sigma,
             )
             loss_dict["depth_loss"] = self.config.depth_loss_mult * loss / levels
         if self.config.normal_loss_mult > 0 and "prior_normal" in batch and "normals_world" in outputs:

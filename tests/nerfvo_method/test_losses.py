@@ -53,3 +53,18 @@ def test_unshade_is_the_exact_inverse_of_nerfstudios_normals_shader():
     back = unshade_normals(NormalsShader()(n))
     assert torch.allclose(back, n, atol=1e-6)
     assert back.min() < 0  # in [-1, 1], not the shaded [0, 1]
+
+
+def test_depth_loss_over_levels_side_by_side_is_the_sum_of_the_levels():
+    """The model evaluates the proposal levels' and the field's samples in one call (concatenated along the samples):
+    the same as one call per level, summed."""
+    g = torch.Generator().manual_seed(0)
+    levels = []
+    for samples in (48, 32, 16):
+        edges = torch.sort(torch.rand(6, samples + 1, 1, generator=g) * 3 + 0.5, dim=1).values
+        levels.append((torch.rand(6, samples, 1, generator=g), edges[:, :-1], edges[:, 1:]))
+    target = torch.rand(6, 1, generator=g) * 2 + 1
+    mask = torch.tensor([[True], [False], [True], [True], [False], [True]])
+    separate = sum(depth_kl_loss(w, s, e, target, mask, 0.05) for w, s, e in levels)
+    together = depth_kl_loss(*(torch.cat(parts, dim=1) for parts in zip(*levels)), target, mask, 0.05)
+    assert torch.allclose(separate, together, rtol=1e-6)
