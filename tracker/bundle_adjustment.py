@@ -140,15 +140,66 @@ def _edge_system(problem: BAProblem, pair: torch.Tensor, pair_j_from_i: torch.Te
     return Hjj, gj, ei_e, ej_e, C_e, gd_e, cost
 
 
-def gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch.Tensor,
-                      lm: float = 1e-4, ep: float = 1.0, huber: float = 2.0, use_kernels: bool = True):
-    """One damped Gauss-Newton step. Returns the updated (cam_from_world, inv_depth) and the weighted cost before
-    the step. `use_kernels`: the per-edge work in C++ where it built (`native_kernels`), else in torch."""
-    F = cam_from_world.shape[0]
-    dtype = cam_from_world.dtype
+@dataclass(frozen=True)
+class SystemLayout:
+    """Where each term of a step lands in the reduced system: the index work that depends only on the problem's
+    graph and free variables, not on the poses or depths, done once per `bundle_adjust` instead of every step."""
+
+    F: int
+    k: torch.Tensor
+    i: torch.Tensor
+    j: torch.Tensor
+    pair: torch.Tensor
+    """(E,) j * F + i"""
+    free_poses: torch.Tensor
+    free_depths: torch.Tensor
+    pose_rows: torch.Tensor
+    """rows of B (P*P blocks) for [Hii[mi], Hjj[mj], Hij[both], Hji[both]]"""
+    mi: torch.Tensor
+    mj: torch.Tensor
+    both: torch.Tensor
+    grad_rows: torch.Tensor
+    """rows of gp for [gi[mi], gj[mj]]"""
+    vk: torch.Tensor
+    """(E,) the depth variable of each edge's patch, where free (mk)"""
+    mk: torch.Tensor
+    m_i: torch.Tensor
+    m_j: torch.Tensor
+    coupling_rows: torch.Tensor
+    """rows of Ep (P*D) for [ei[m_i], ej[m_j]]"""
+
+
+def system_layout(problem: BAProblem, F: int) -> SystemLayout:
     k = problem.edge_patch
     i, j = problem.patch_frame[k], problem.edge_frame
-    pair = j * F + i  # (E,)
+    pose_var, free_poses, depth_var, free_depths = variables(problem)
+    P, D = len(free_poses), len(free_depths)
+    pair_i = torch.arange(F).repeat(F)  # (F*F,): pair p = j * F + i
+    pair_j = torch.arange(F).repeat_interleave(F)
+    vi, vj = pose_var[pair_i], pose_var[pair_j]
+    mi, mj = vi >= 0, vj >= 0
+    both = mi & mj
+    pose_rows = torch.cat([(vi * P + vi)[mi], (vj * P + vj)[mj], (vi * P + vj)[both], (vj * P + vi)[both]])
+    grad_rows = torch.cat([vi[mi], vj[mj]])
+    vk = depth_var[k]
+    mk = vk >= 0
+    evi, evj = pose_var[i], pose_var[j]
+    m_i, m_j = (evi >= 0) & mk, (evj >= 0) & mk
+    coupling_rows = torch.cat([(evi * D + vk)[m_i], (evj * D + vk)[m_j]])
+    return SystemLayout(F, k, i, j, j * F + i, free_poses, free_depths, pose_rows, mi, mj, both, grad_rows, vk, mk,
+                        m_i, m_j, coupling_rows)
+
+
+def gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch.Tensor,
+                      lm: float = 1e-4, ep: float = 1.0, huber: float = 2.0, use_kernels: bool = True,
+                      layout: SystemLayout | None = None):
+    """One damped Gauss-Newton step. Returns the updated (cam_from_world, inv_depth) and the weighted cost before
+    the step. `use_kernels`: the per-edge work in C++ where it built (`native_kernels`), else in torch. `layout`:
+    `system_layout(problem, F)`, computed here when not given."""
+    F = cam_from_world.shape[0]
+    dtype = cam_from_world.dtype
+    lay = layout if layout is not None else system_layout(problem, F)
+    k, pair = lay.k, lay.pair
     pair_j_from_i = (cam_from_world[:, None] @ inverse(cam_from_world)[None]).reshape(F * F, 4, 4)  # [j * F + i]
     AdT = adjoint(pair_j_from_i).transpose(1, 2)  # (F*F, 6, 6)
     kernels = load_kernels() if use_kernels else None
@@ -163,36 +214,23 @@ def gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_dept
     Hii = -(Hij @ AdT.transpose(1, 2))
     gi = -(AdT @ gj[..., None])[..., 0]
 
-    pose_var, free_poses, depth_var, free_depths = variables(problem)
-    P, D = len(free_poses), len(free_depths)
-
-    pair_i = torch.arange(F).repeat(F)  # (F*F,): pair p = j * F + i
-    pair_j = torch.arange(F).repeat_interleave(F)
-    vi, vj = pose_var[pair_i], pose_var[pair_j]
-    mi, mj = vi >= 0, vj >= 0
-    both = mi & mj
+    P, D = len(lay.free_poses), len(lay.free_depths)
+    mi, mj, both = lay.mi, lay.mj, lay.both
     B = torch.zeros(P * P, 6, 6, dtype=dtype)
-    B.index_add_(
-        0,
-        torch.cat([(vi * P + vi)[mi], (vj * P + vj)[mj], (vi * P + vj)[both], (vj * P + vi)[both]]),
-        torch.cat([Hii[mi], Hjj[mj], Hij[both], Hij[both].transpose(1, 2)]),
-    )
+    B.index_add_(0, lay.pose_rows, torch.cat([Hii[mi], Hjj[mj], Hij[both], Hij[both].transpose(1, 2)]))
     gp = torch.zeros(P, 6, dtype=dtype)
-    gp.index_add_(0, torch.cat([vi[mi], vj[mj]]), torch.cat([gi[mi], gj[mj]]))
+    gp.index_add_(0, lay.grad_rows, torch.cat([gi[mi], gj[mj]]))
 
     Ep = torch.zeros(P * max(D, 1), 6, dtype=dtype)
     C = torch.zeros(max(D, 1), dtype=dtype)
     gd = torch.zeros(max(D, 1), dtype=dtype)
     if D:
-        vk = depth_var[k]
-        mk = vk >= 0
-        C.index_add_(0, vk[mk], C_e[mk])
-        gd.index_add_(0, vk[mk], gd_e[mk])
-        evi, evj = pose_var[i], pose_var[j]
-        m_i, m_j = (evi >= 0) & mk, (evj >= 0) & mk
-        Ep.index_add_(0, torch.cat([(evi * D + vk)[m_i], (evj * D + vk)[m_j]]), torch.cat([ei_e[m_i], ej_e[m_j]]))
+        mk = lay.mk
+        C.index_add_(0, lay.vk[mk], C_e[mk])
+        gd.index_add_(0, lay.vk[mk], gd_e[mk])
+        Ep.index_add_(0, lay.coupling_rows, torch.cat([ei_e[lay.m_i], ej_e[lay.m_j]]))
 
-    new_poses, new_depth = solve(cam_from_world, inv_depth, free_poses, free_depths, B, gp, Ep, C, gd, lm, ep)
+    new_poses, new_depth = solve(cam_from_world, inv_depth, lay.free_poses, lay.free_depths, B, gp, Ep, C, gd, lm, ep)
     return new_poses, new_depth, cost
 
 
@@ -200,6 +238,7 @@ def bundle_adjust(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: t
                   **kwargs):
     """Runs `iterations` Gauss-Newton steps; returns (cam_from_world, inv_depth, cost of the last linearisation)."""
     cost = torch.tensor(0.0)
+    layout = system_layout(problem, cam_from_world.shape[0])
     for _ in range(iterations):
-        cam_from_world, inv_depth, cost = gauss_newton_step(problem, cam_from_world, inv_depth, **kwargs)
+        cam_from_world, inv_depth, cost = gauss_newton_step(problem, cam_from_world, inv_depth, layout=layout, **kwargs)
     return cam_from_world, inv_depth, cost
