@@ -59,8 +59,11 @@ class TrackerConfig:
     """A correspondence whose forward-backward error exceeds this gets no weight."""
     pose_damping: float = 1.0
     """Constant Levenberg damping added to the reduced pose system's diagonal (DPVO: 1.0)."""
-    huber_px: float = 2.0
-    """Huber threshold on reprojection residuals."""
+    huber_px: float = 1.0
+    """Huber threshold on reprojection residuals (pixels). 1 against 2 (three tracker seeds each, 300-frame rooms and
+    the 7-Scenes frames): seed 0 0.61-0.73 against 0.83-0.86 cm, seed 1 0.41-0.56 against 0.58-0.75, seed 2
+    1.28-1.69 against 2.15-5.26, 7-Scenes 3.06-4.71 against 3.42-4.73; 0.5 was better on seeds 1 and 2 but worse on
+    seed 0 (up to 1.04 cm) and 7-Scenes (3.3-4.7)."""
     min_good_edges: int = 24
     """Fewer weighted correspondences than this into a new frame means tracking is lost for it."""
     max_lost_frames: int = 8
