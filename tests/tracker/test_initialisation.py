@@ -1,0 +1,151 @@
+"""The tracker's initialisation with exact correspondences: an analytic scene (a ball in front of a wall) and an
+operator that returns each patch's true reprojection, so that any error left is the initialisation's."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from tracker.config import TrackerConfig
+from tracker.correspondence import FrameImage, KLTOperator
+from tracker.tracker import Tracker
+
+INTRINSICS = np.array([250.0, 250.0, 160.0, 120.0])
+W, H = 320, 240
+BALL_CENTRE, BALL_RADIUS, WALL_Z = np.array([0.25, 0.05, 1.6]), 0.45, 3.0
+
+
+def _world_from_cam(k: int) -> np.ndarray:
+    """A sideways drift of 7 mm a frame with a slow turn, as the benchmark rooms' starts."""
+    a = np.radians(0.4 * k)
+    T = np.eye(4)
+    T[:3, :3] = [[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]
+    T[:3, 3] = [0.007 * k, 0.0015 * k, 0.002 * k]
+    return T
+
+
+def _depth_along(origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """(N,) distance along unit rays to the first surface: the ball, else the wall z = WALL_Z."""
+    oc = origins - BALL_CENTRE
+    b = (oc * directions).sum(1)
+    c = (oc * oc).sum(1) - BALL_RADIUS**2
+    disc = b * b - c
+    ball = np.where(disc > 0, -b - np.sqrt(np.maximum(disc, 0)), np.inf)
+    wall = (WALL_Z - origins[:, 2]) / directions[:, 2]
+    return np.where((ball > 0) & (ball < wall), ball, wall)
+
+
+def _rays(uv: np.ndarray, world_from_cam: np.ndarray):
+    fx, fy, cx, cy = INTRINSICS
+    d_cam = np.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy, np.ones(len(uv))], 1)
+    z_per_unit = 1.0 / np.linalg.norm(d_cam, axis=1)  # z of a unit-length step along the ray
+    d = d_cam * z_per_unit[:, None] @ world_from_cam[:3, :3].T
+    return np.repeat(world_from_cam[None, :3, 3], len(uv), 0), d, z_per_unit
+
+
+def true_z(uv: np.ndarray, frame: int) -> np.ndarray:
+    origins, directions, z_per_unit = _rays(uv, _world_from_cam(frame))
+    return _depth_along(origins, directions) * z_per_unit
+
+
+@dataclass
+class _Frame(FrameImage):
+    index: int = -1
+
+
+class ExactOperator(KLTOperator):
+    """Each patch centre's true reprojection, weight 1 where it lands in the target image."""
+
+    def __init__(self):
+        super().__init__()
+        self.frames = 0
+
+    def prepare(self, image_rgb):
+        frame = _Frame(grey=super().prepare(image_rgb).grey, index=self.frames)
+        self.frames += 1
+        return frame
+
+    def correct(self, sources, targets, uv_source, uv_reprojected):
+        delta, weight = np.zeros_like(uv_source), np.zeros_like(uv_source)
+        fx, fy, cx, cy = INTRINSICS
+        for p, (a, b) in enumerate(zip(sources, targets)):
+            origins, directions, _ = _rays(uv_source[p], _world_from_cam(a.index))
+            X = origins + directions * _depth_along(origins, directions)[:, None]
+            Y = (X - _world_from_cam(b.index)[:3, 3]) @ _world_from_cam(b.index)[:3, :3]
+            q = np.stack([fx * Y[:, 0] / Y[:, 2] + cx, fy * Y[:, 1] / Y[:, 2] + cy], 1)
+            inside = (Y[:, 2] > 0.1) & (q[:, 0] >= 0) & (q[:, 0] <= W - 1) & (q[:, 1] >= 0) & (q[:, 1] <= H - 1)
+            guess = np.where(np.isfinite(uv_reprojected[p]), uv_reprojected[p], uv_source[p])
+            delta[p] = np.where(inside[:, None], q - guess, 0.0)
+            weight[p] = inside[:, None]
+        return delta, weight
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_initialised_depths_and_poses_match_the_truth_up_to_scale(seed):
+    """After the 8 initial frames, the first frame's inverse depths are proportional to the true ones and the last
+    initial pose's translation points the true way: the initial bundle adjustment found the exact solution, not a
+    local minimum (DPVO's flat start alone settled in one on a benchmark room, with a quarter of the depths off by
+    over 3x)."""
+    rng = np.random.default_rng(seed)
+    tracker = Tracker(TrackerConfig(seed=seed), INTRINSICS, operator=ExactOperator())
+    for k in range(8):
+        tracker(float(k), rng.integers(0, 256, (H, W, 3), dtype=np.uint8))
+    assert tracker.initialized
+    uv = tracker.uv[0].numpy()
+    ratio = tracker.inv_depth[0].numpy() * true_z(uv, 0)  # constant where the depths are right up to scale
+    assert np.quantile(np.abs(ratio / np.median(ratio) - 1), 0.9) < 0.02
+    last_from_first = tracker.cam_from_world[7].numpy() @ np.linalg.inv(tracker.cam_from_world[0].numpy())
+    truth = np.linalg.inv(_world_from_cam(7)) @ _world_from_cam(0)
+    t, t_true = last_from_first[:3, 3], truth[:3, 3]
+    cos = np.clip(t @ t_true / np.linalg.norm(t) / np.linalg.norm(t_true), -1.0, 1.0)
+    assert np.degrees(np.arccos(cos)) < 2.0
+
+
+class GroundTruthOperator(ExactOperator):
+    """Each patch centre's reprojection from a generated room's ground-truth depth (at the nearest pixel) and poses."""
+
+    def __init__(self, stream):
+        super().__init__()
+        self.intrinsics = stream.intrinsics.as_array()
+        self.poses = stream.gt_poses()
+        self.depths = [stream.gt_depth(i) for i in range(len(stream))]
+
+    def correct(self, sources, targets, uv_source, uv_reprojected):
+        delta, weight = np.zeros_like(uv_source), np.zeros_like(uv_source)
+        fx, fy, cx, cy = self.intrinsics[:4]
+        for p, (a, b) in enumerate(zip(sources, targets)):
+            uv = uv_source[p]
+            depth = self.depths[a.index]
+            h, w = depth.shape
+            px = np.clip(np.round(uv).astype(int), 0, [w - 1, h - 1])
+            z = depth[px[:, 1], px[:, 0]]
+            X = np.stack([(uv[:, 0] - cx) / fx * z, (uv[:, 1] - cy) / fy * z, z, np.ones_like(z)], 1)
+            Y = (np.linalg.inv(self.poses[b.index]) @ self.poses[a.index] @ X.T).T
+            q = np.stack([fx * Y[:, 0] / Y[:, 2] + cx, fy * Y[:, 1] / Y[:, 2] + cy], 1)
+            inside = (z > 0) & (Y[:, 2] > 0.1) & (q[:, 0] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] >= 0) & (q[:, 1] <= h - 1)
+            guess = np.where(np.isfinite(uv_reprojected[p]), uv_reprojected[p], uv)
+            delta[p] = np.where(inside[:, None], q - guess, 0.0)
+            weight[p] = inside[:, None]
+        return delta, weight
+
+
+def test_initialisation_on_the_room_where_the_flat_start_fails(tmp_path):
+    """The first frames of the seed-2 benchmark room (generated, 320x240), exact correspondences: from DPVO's flat
+    start alone bundle adjustment settles in a local minimum there (checked: with `init_two_view_gain=1`, which never
+    keeps the two-view start, this test fails, 90 % of the first frame's depths within 84 % instead of 2 %); the
+    two-view start finds the exact solution (within 1e-9). On the analytic scene above both starts do."""
+    from dataparsers.detect import open_stream
+    from dataparsers.synthetic.writer import generate_sequence
+
+    stream = open_stream(generate_sequence(tmp_path / "seed2", 8, 320, 240, seed=2))
+    tracker = Tracker(TrackerConfig(), stream.intrinsics.as_array(), operator=GroundTruthOperator(stream))
+    for k in range(len(stream)):
+        tracker(float(k), stream.image(k))
+    assert tracker.initialized
+    uv = tracker.uv[0].numpy()
+    depth = stream.gt_depth(0)
+    z = depth[np.round(uv[:, 1]).astype(int).clip(0, 239), np.round(uv[:, 0]).astype(int).clip(0, 319)]
+    ratio = tracker.inv_depth[0].numpy() * z
+    assert np.quantile(np.abs(ratio / np.median(ratio) - 1), 0.9) < 0.02
