@@ -145,10 +145,7 @@ class SystemLayout:
     """Where each term of a step lands in the reduced system: the index work that depends only on the problem's
     graph and free variables, not on the poses or depths, done once per `bundle_adjust` instead of every step."""
 
-    F: int
     k: torch.Tensor
-    i: torch.Tensor
-    j: torch.Tensor
     pair: torch.Tensor
     """(E,) j * F + i"""
     free_poses: torch.Tensor
@@ -186,7 +183,7 @@ def system_layout(problem: BAProblem, F: int) -> SystemLayout:
     evi, evj = pose_var[i], pose_var[j]
     m_i, m_j = (evi >= 0) & mk, (evj >= 0) & mk
     coupling_rows = torch.cat([(evi * D + vk)[m_i], (evj * D + vk)[m_j]])
-    return SystemLayout(F, k, i, j, j * F + i, free_poses, free_depths, pose_rows, mi, mj, both, grad_rows, vk, mk,
+    return SystemLayout(k, j * F + i, free_poses, free_depths, pose_rows, mi, mj, both, grad_rows, vk, mk,
                         m_i, m_j, coupling_rows)
 
 

@@ -131,10 +131,10 @@ class Tracker:
         if good < self.config.min_good_edges:
             events.append(self._lose_frame(index, f"{good} good correspondences"))
             return events
-        before = self.cam_from_world[: self.n].clone(), self.inv_depth[: self.n].clone()
+        before = self._window_state()
         self._optimise(self.config.iterations)
         if not torch.isfinite(self.cam_from_world[: self.n]).all() or not self._step_is_sane(before[0]):
-            self.cam_from_world[: self.n], self.inv_depth[: self.n] = before
+            self._restore(before)
             events.append(self._lose_frame(index, "bundle adjustment diverged"))
             return events
         self.lost_streak = 0
@@ -232,21 +232,27 @@ class Tracker:
 
     def _initialise(self) -> None:
         """The initial bundle adjustment, run twice: from DPVO's flat start and from the two-view start; the two-view
-        result is kept where its cost is lower by `init_two_view_gain`. Either can settle in a local minimum: the flat start on the seed-2 benchmark room
-        (cost 379 with exact correspondences, against 0 from the two-view start), the two-view start where its
-        essential matrix is off (small baselines)."""
-        n = self.n
-        flat = self.cam_from_world[:n].clone(), self.inv_depth[:n].clone()
+        result is kept where its cost is lower by `init_two_view_gain`. Either can settle in a local minimum: the flat
+        start on the seed-2 benchmark room (cost 379 with exact correspondences, against 0 from the two-view start),
+        the two-view start where its essential matrix is off (small baselines)."""
+        flat = self._window_state()
         cost_flat = self._optimise(self.config.init_iterations)
-        result_flat = self.cam_from_world[:n].clone(), self.inv_depth[:n].clone()
-        self.cam_from_world[:n], self.inv_depth[:n] = flat
+        result_flat = self._window_state()
+        self._restore(flat)
         if not self._start_from_two_views():
-            self.cam_from_world[:n], self.inv_depth[:n] = result_flat
+            self._restore(result_flat)
             return
         cost_two_view = self._optimise(self.config.init_iterations)
         LOGGER.info("initialisation: cost %.4g from flat depths, %.4g from two views", cost_flat, cost_two_view)
         if not cost_two_view < (1.0 - self.config.init_two_view_gain) * cost_flat:
-            self.cam_from_world[:n], self.inv_depth[:n] = result_flat
+            self._restore(result_flat)
+
+    def _window_state(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """A copy of the window's poses and inverse depths, for `_restore`."""
+        return self.cam_from_world[: self.n].clone(), self.inv_depth[: self.n].clone()
+
+    def _restore(self, state: tuple[torch.Tensor, torch.Tensor]) -> None:
+        self.cam_from_world[: self.n], self.inv_depth[: self.n] = state
 
     def _start_from_two_views(self) -> bool:
         """Before the initial bundle adjustment: the relative pose of the first and last initial frames and the first

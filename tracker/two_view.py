@@ -40,12 +40,10 @@ def two_view_start(uv_first: np.ndarray, uv_last: np.ndarray, intrinsics, min_po
         return None
     # (a large distanceThresh: OpenCV's default, 50 baselines, leaves out as "at infinity" the points of a room seen
     # over the few centimetres between the initial frames)
-    inliers, R, t, mask, _ = cv2.recoverPose(E[:3], a, b, K, distanceThresh=1e3, mask=mask.copy())
+    # recoverPose triangulates every point in the first camera's frame for the pose it picks: (4, N), homogeneous.
+    inliers, R, t, mask, X = cv2.recoverPose(E, a, b, K, distanceThresh=1e3, mask=mask.copy())
     if inliers < min_points:
         return None
-    P1 = K @ np.hstack([np.eye(3), np.zeros((3, 1))])
-    P2 = K @ np.hstack([R, t])
-    X = cv2.triangulatePoints(P1, P2, a.T, b.T)  # (4, N)
     X = X[:3] / X[3]
     z1 = X[2]
     z2 = (R @ X + t)[2]

@@ -50,6 +50,16 @@ def true_z(uv: np.ndarray, frame: int) -> np.ndarray:
     return _depth_along(origins, directions) * z_per_unit
 
 
+def _correction(Y, intrinsics, uv, uv_reprojected, w, h, valid=True):
+    """(delta (M, 2), weight (M, 2)) for the points Y (M, 3+) in the target camera: their projection minus the
+    operator's starting guess, weight 1 where valid, in front and inside the w x h image."""
+    fx, fy, cx, cy = intrinsics[:4]
+    q = np.stack([fx * Y[:, 0] / Y[:, 2] + cx, fy * Y[:, 1] / Y[:, 2] + cy], 1)
+    inside = valid & (Y[:, 2] > 0.1) & (q[:, 0] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] >= 0) & (q[:, 1] <= h - 1)
+    guess = np.where(np.isfinite(uv_reprojected), uv_reprojected, uv)
+    return np.where(inside[:, None], q - guess, 0.0), np.repeat(inside[:, None], 2, 1).astype(float)
+
+
 @dataclass
 class _Frame(FrameImage):
     index: int = -1
@@ -69,16 +79,11 @@ class ExactOperator(KLTOperator):
 
     def correct(self, sources, targets, uv_source, uv_reprojected):
         delta, weight = np.zeros_like(uv_source), np.zeros_like(uv_source)
-        fx, fy, cx, cy = INTRINSICS
         for p, (a, b) in enumerate(zip(sources, targets)):
             origins, directions, _ = _rays(uv_source[p], _world_from_cam(a.index))
             X = origins + directions * _depth_along(origins, directions)[:, None]
             Y = (X - _world_from_cam(b.index)[:3, 3]) @ _world_from_cam(b.index)[:3, :3]
-            q = np.stack([fx * Y[:, 0] / Y[:, 2] + cx, fy * Y[:, 1] / Y[:, 2] + cy], 1)
-            inside = (Y[:, 2] > 0.1) & (q[:, 0] >= 0) & (q[:, 0] <= W - 1) & (q[:, 1] >= 0) & (q[:, 1] <= H - 1)
-            guess = np.where(np.isfinite(uv_reprojected[p]), uv_reprojected[p], uv_source[p])
-            delta[p] = np.where(inside[:, None], q - guess, 0.0)
-            weight[p] = inside[:, None]
+            delta[p], weight[p] = _correction(Y, INTRINSICS, uv_source[p], uv_reprojected[p], W, H)
         return delta, weight
 
 
@@ -123,11 +128,7 @@ class GroundTruthOperator(ExactOperator):
             z = depth[px[:, 1], px[:, 0]]
             X = np.stack([(uv[:, 0] - cx) / fx * z, (uv[:, 1] - cy) / fy * z, z, np.ones_like(z)], 1)
             Y = (np.linalg.inv(self.poses[b.index]) @ self.poses[a.index] @ X.T).T
-            q = np.stack([fx * Y[:, 0] / Y[:, 2] + cx, fy * Y[:, 1] / Y[:, 2] + cy], 1)
-            inside = (z > 0) & (Y[:, 2] > 0.1) & (q[:, 0] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] >= 0) & (q[:, 1] <= h - 1)
-            guess = np.where(np.isfinite(uv_reprojected[p]), uv_reprojected[p], uv)
-            delta[p] = np.where(inside[:, None], q - guess, 0.0)
-            weight[p] = inside[:, None]
+            delta[p], weight[p] = _correction(Y, self.intrinsics, uv, uv_reprojected[p], w, h, valid=z > 0)
         return delta, weight
 
 
