@@ -64,6 +64,15 @@ class TrackerConfig:
     the 7-Scenes frames): seed 0 0.61-0.73 against 0.83-0.86 cm, seed 1 0.41-0.56 against 0.58-0.75, seed 2
     1.28-1.69 against 2.15-5.26, 7-Scenes 3.06-4.71 against 3.42-4.73; 0.5 was better on seeds 1 and 2 but worse on
     seed 0 (up to 1.04 cm) and 7-Scenes (3.3-4.7)."""
+    outlier_px: float = 3.0
+    """After initialisation, each bundle adjustment leaves out the edges whose reprojection at its start lies farther
+    than this (pixels) from their correspondence; every edge is tested again at the next frame's. Lucas-Kanade
+    locks onto a wrong match that passes its forward-backward check (12 px off on the seed-2 room's last frames, where
+    7 % of the weighted edges were over 3 px off), and Huber weights bound but keep their pull. ATE with 3 against
+    0 (tracker seeds 0 / 1 / 2): seed-0 room 0.49 / 1.06 / 0.39 against 0.73 / 0.58 / 0.61 cm, seed 1 0.26 / 0.34 /
+    0.41 against 0.45 / 0.41 / 0.56, seed 2 0.43 / 0.35 / 0.29 against 1.58 / 1.69 / 1.28, 7-Scenes 3.32 / 4.10 /
+    4.24 against 3.40 / 4.71 / 3.06; 2 px lost 7-Scenes (up to 47 cm), 5 px was worse on seed 2 and 7-Scenes.
+    0: every edge."""
     min_good_edges: int = 24
     """Fewer weighted correspondences than this into a new frame means tracking is lost for it."""
     max_lost_frames: int = 8

@@ -20,7 +20,7 @@ from tracker.correspondence import CorrespondenceOperator, FrameImage, KLTOperat
 from tracker.events import KeyframeEvent, TrackingLost
 from tracker.lie import inverse, se3_exp, se3_log
 from tracker.patches import select_patches
-from tracker.projective import transfer
+from tracker.projective import MIN_DEPTH, transfer
 from tracker.trajectory_io import interpolate_world_from_cam
 from tracker.two_view import two_view_start
 
@@ -239,13 +239,15 @@ class Tracker:
         cost_flat = self._optimise(self.config.init_iterations)
         result_flat = self._window_state()
         self._restore(flat)
-        if not self._start_from_two_views():
+        if self._start_from_two_views():
+            cost_two_view = self._optimise(self.config.init_iterations)
+            LOGGER.info("initialisation: cost %.4g from flat depths, %.4g from two views", cost_flat, cost_two_view)
+            if not cost_two_view < (1.0 - self.config.init_two_view_gain) * cost_flat:
+                self._restore(result_flat)
+        else:
             self._restore(result_flat)
-            return
-        cost_two_view = self._optimise(self.config.init_iterations)
-        LOGGER.info("initialisation: cost %.4g from flat depths, %.4g from two views", cost_flat, cost_two_view)
-        if not cost_two_view < (1.0 - self.config.init_two_view_gain) * cost_flat:
-            self._restore(result_flat)
+        if self.config.outlier_px > 0:  # then without the correspondences that the solution found wrong
+            self._optimise(self.config.init_iterations, gated=True)
 
     def _window_state(self) -> tuple[torch.Tensor, torch.Tensor]:
         """A copy of the window's poses and inverse depths, for `_restore`."""
@@ -336,7 +338,9 @@ class Tracker:
 
     # ---- optimisation ---------------------------------------------------------------------------------------------
 
-    def _problem(self) -> BAProblem:
+    def _problem(self, gated: bool = False) -> BAProblem:
+        """The window's bundle adjustment problem; `gated`: without the edges whose current reprojection lies over
+        `outlier_px` from their correspondence."""
         n, M = self.n, self.config.patches_per_frame
         e = self.num_edges
         index = self.frame_index[:n]
@@ -344,6 +348,8 @@ class Tracker:
         dst_slot = np.searchsorted(index, self.edge_dst[:e])
         weight = self.edge_weight[:e]
         use = weight[:, 0] > 0
+        if gated and self.config.outlier_px > 0:
+            use &= self._residual_norms(src_slot, dst_slot) <= self.config.outlier_px
         pose_free = torch.zeros(n, dtype=torch.bool)
         # Slot 0 is the gauge (the first frame, then the oldest fixed pose once that has left the window).
         pose_free[max(1, n - self.config.optimization_window) :] = True
@@ -359,10 +365,28 @@ class Tracker:
             depth_free=torch.ones(n * M, dtype=torch.bool),
         )
 
-    def _optimise(self, iterations: int) -> float:
-        """Runs bundle adjustment over the window; returns the cost of its last linearisation (inf: no edges)."""
+    def _residual_norms(self, src_slot: np.ndarray, dst_slot: np.ndarray) -> np.ndarray:
+        """(E,) pixels between each edge's current reprojection and its correspondence (inf where it lands behind
+        or too close to the camera); src_slot, dst_slot (E,) the edges' slots. The transforms are formed once per
+        pair of slots, not per edge."""
+        n, e = self.n, self.num_edges
+        fx, fy, cx, cy = self.intrinsics
+        T = self.cam_from_world[:n]
+        j_from_i = (T[:, None] @ inverse(T)[None]).reshape(n * n, 4, 4)[torch.from_numpy(dst_slot * n + src_slot)]
+        src, patch = torch.from_numpy(src_slot), torch.from_numpy(self.edge_patch[:e])
+        uv, d = self.uv[src, patch], self.inv_depth[src, patch]
+        ray = torch.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy, torch.ones_like(d)], -1)
+        P = (j_from_i[:, :3, :3] @ ray[..., None])[..., 0] + j_from_i[:, :3, 3] * d[:, None]  # (E, 3) in j
+        Z = torch.where(P[:, 2].abs() < 1e-9, torch.full_like(d, 1e-9), P[:, 2])  # the depth in j times d
+        reprojected = torch.stack([fx * P[:, 0] / Z + cx, fy * P[:, 1] / Z + cy], -1)
+        r = np.linalg.norm(reprojected.numpy() - self.edge_target[:e], axis=1)
+        return np.where((P[:, 2] > MIN_DEPTH * d).numpy() & np.isfinite(r), r, np.inf)
+
+    def _optimise(self, iterations: int, gated: Optional[bool] = None) -> float:
+        """Runs bundle adjustment over the window; returns the cost of its last linearisation (inf: no edges).
+        `gated` (default: once initialised): see `_problem`."""
         n, M = self.n, self.config.patches_per_frame
-        problem = self._problem()
+        problem = self._problem(self.initialized if gated is None else gated)
         if len(problem.edge_patch) == 0:
             return float("inf")
         poses, inv_depth, cost = bundle_adjust(
