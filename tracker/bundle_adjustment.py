@@ -231,6 +231,26 @@ def gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_dept
     return new_poses, new_depth, cost
 
 
+def residual_norms(uv: torch.Tensor, inv_depth: torch.Tensor, target: torch.Tensor, pair: torch.Tensor,
+                   pair_j_from_i: torch.Tensor, intrinsics: torch.Tensor, use_kernels: bool = True) -> torch.Tensor:
+    """(E,) pixels between each edge's reprojection and its target, inf where the point lands within MIN_DEPTH of
+    the camera plane or behind it (the projection of `_edge_terms`).
+
+    uv (E, 2) the patch centres in their source frames, inv_depth (E,), target (E, 2), pair (E,) long: the row of
+    pair_j_from_i (pairs, 4, 4) that takes each edge's source frame into its target frame; intrinsics (4,)."""
+    kernels = load_kernels() if use_kernels else None
+    if kernels is not None and hasattr(kernels, "residual_norms"):
+        return kernels.residual_norms(uv, inv_depth, target, pair, pair_j_from_i, intrinsics, MIN_DEPTH)
+    fx, fy, cx, cy = intrinsics
+    j_from_i = pair_j_from_i[pair]
+    ray = torch.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy, torch.ones_like(inv_depth)], -1)  # (E, 3)
+    P = (j_from_i[:, :3, :3] @ ray[..., None])[..., 0] + j_from_i[:, :3, 3] * inv_depth[:, None]  # (E, 3) in j
+    Z = P[:, 2]
+    iz = 1.0 / torch.where(Z.abs() < 1e-6, torch.full_like(Z, 1e-6), Z)
+    r = (target - torch.stack([fx * P[:, 0] * iz + cx, fy * P[:, 1] * iz + cy], -1)).norm(dim=-1)
+    return torch.where((Z > MIN_DEPTH * inv_depth) & torch.isfinite(r), r, torch.full_like(r, float("inf")))
+
+
 def bundle_adjust(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch.Tensor, iterations: int = 2,
                   **kwargs):
     """Runs `iterations` Gauss-Newton steps; returns (cam_from_world, inv_depth, cost of the last linearisation)."""

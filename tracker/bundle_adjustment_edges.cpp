@@ -21,6 +21,7 @@
 #include <torch/extension.h>
 
 #include <cmath>
+#include <limits>
 #include <vector>
 
 namespace {
@@ -112,8 +113,47 @@ std::vector<torch::Tensor> edge_system(torch::Tensor uv, torch::Tensor inv_depth
   return {Hjj, gj, ei, ej, C, gd, torch::tensor(cost, options)};
 }
 
+// (E,) pixel distance between each edge's reprojection and its target; inf where the point lands at or behind
+// min_depth or the residual is not finite. The same projection as edge_system's.
+torch::Tensor residual_norms(torch::Tensor uv, torch::Tensor inv_depth, torch::Tensor target, torch::Tensor pair,
+                             torch::Tensor j_from_i, torch::Tensor intrinsics, double min_depth) {
+  TORCH_CHECK(uv.dtype() == torch::kFloat64 && pair.dtype() == torch::kInt64, "residual_norms: float64 / int64 inputs");
+  uv = uv.contiguous();
+  inv_depth = inv_depth.contiguous();
+  target = target.contiguous();
+  pair = pair.contiguous();
+  j_from_i = j_from_i.contiguous();
+  intrinsics = intrinsics.contiguous();
+  const int64_t E = uv.size(0), NP = j_from_i.size(0);
+  auto out = torch::empty({E}, uv.options());
+  const double* k = intrinsics.data_ptr<double>();
+  const double fx = k[0], fy = k[1], cx = k[2], cy = k[3];
+  const double* puv = uv.data_ptr<double>();
+  const double* pd = inv_depth.data_ptr<double>();
+  const double* pt = target.data_ptr<double>();
+  const int64_t* pp = pair.data_ptr<int64_t>();
+  const double* T = j_from_i.data_ptr<double>();
+  double* po = out.data_ptr<double>();
+  for (int64_t e = 0; e < E; ++e) {
+    const int64_t p = pp[e];
+    TORCH_CHECK(p >= 0 && p < NP, "residual_norms: pair index out of range");
+    const double* M = T + 16 * p;
+    const double d = pd[e];
+    const double ray[3] = {(puv[2 * e] - cx) / fx, (puv[2 * e + 1] - cy) / fy, 1.0};
+    double P[3];
+    for (int a = 0; a < 3; ++a) P[a] = M[4 * a] * ray[0] + M[4 * a + 1] * ray[1] + M[4 * a + 2] * ray[2] + M[4 * a + 3] * d;
+    const double Z = P[2];
+    const double iz = 1.0 / (std::abs(Z) < 1e-6 ? 1e-6 : Z);
+    const double r0 = pt[2 * e] - (fx * P[0] * iz + cx), r1 = pt[2 * e + 1] - (fy * P[1] * iz + cy);
+    const double rn = std::sqrt(r0 * r0 + r1 * r1);
+    po[e] = (Z > min_depth * d && std::isfinite(rn)) ? rn : std::numeric_limits<double>::infinity();
+  }
+  return out;
+}
+
 }  // namespace
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("edge_system", &edge_system, "Bundle adjustment's per-edge terms summed per pose pair (CPU, float64)");
+  m.def("residual_norms", &residual_norms, "Each edge's reprojection error in pixels (CPU, float64)");
 }

@@ -14,13 +14,13 @@ from typing import Optional, Union
 import numpy as np
 import torch
 
-from tracker.bundle_adjustment import BAProblem, bundle_adjust
+from tracker.bundle_adjustment import BAProblem, bundle_adjust, residual_norms
 from tracker.config import TrackerConfig
 from tracker.correspondence import CorrespondenceOperator, FrameImage, KLTOperator
 from tracker.events import KeyframeEvent, TrackingLost
 from tracker.lie import inverse, se3_exp, se3_log
 from tracker.patches import select_patches
-from tracker.projective import MIN_DEPTH, transfer
+from tracker.projective import transfer
 from tracker.trajectory_io import interpolate_world_from_cam
 from tracker.two_view import two_view_start
 
@@ -370,17 +370,12 @@ class Tracker:
         or too close to the camera); src_slot, dst_slot (E,) the edges' slots. The transforms are formed once per
         pair of slots, not per edge."""
         n, e = self.n, self.num_edges
-        fx, fy, cx, cy = self.intrinsics
         T = self.cam_from_world[:n]
-        j_from_i = (T[:, None] @ inverse(T)[None]).reshape(n * n, 4, 4)[torch.from_numpy(dst_slot * n + src_slot)]
         src, patch = torch.from_numpy(src_slot), torch.from_numpy(self.edge_patch[:e])
-        uv, d = self.uv[src, patch], self.inv_depth[src, patch]
-        ray = torch.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy, torch.ones_like(d)], -1)
-        P = (j_from_i[:, :3, :3] @ ray[..., None])[..., 0] + j_from_i[:, :3, 3] * d[:, None]  # (E, 3) in j
-        Z = torch.where(P[:, 2].abs() < 1e-9, torch.full_like(d, 1e-9), P[:, 2])  # the depth in j times d
-        reprojected = torch.stack([fx * P[:, 0] / Z + cx, fy * P[:, 1] / Z + cy], -1)
-        r = np.linalg.norm(reprojected.numpy() - self.edge_target[:e], axis=1)
-        return np.where((P[:, 2] > MIN_DEPTH * d).numpy() & np.isfinite(r), r, np.inf)
+        r = residual_norms(self.uv[src, patch], self.inv_depth[src, patch], torch.from_numpy(self.edge_target[:e]),
+                           torch.from_numpy(dst_slot * n + src_slot), (T[:, None] @ inverse(T)[None]).reshape(n * n, 4, 4),
+                           self.intrinsics)
+        return r.numpy()
 
     def _optimise(self, iterations: int, gated: Optional[bool] = None) -> float:
         """Runs bundle adjustment over the window; returns the cost of its last linearisation (inf: no edges).

@@ -112,3 +112,35 @@ def test_disabled_kernels_fall_back_to_torch(monkeypatch):
                         torch.tensor([False, True, True, True]), torch.ones(len(inv_depth), dtype=torch.bool))
     poses_out, depth_out, _ = bundle_adjust(problem, poses, inv_depth * 1.1, iterations=3)
     assert torch.isfinite(poses_out).all() and torch.isfinite(depth_out).all()
+
+
+@pytest.mark.parametrize("use_kernels", [True, False], ids=["cpp", "torch"])
+def test_residual_norms_match_transfer(use_kernels):
+    """The outlier gate's reprojection errors (C++ or torch) are the distances from `transfer`'s reprojections, per
+    edge, with inf for an edge behind its camera and for a target that is not finite."""
+    if use_kernels and load_kernels() is None:
+        pytest.skip("the C++ bundle adjustment kernel did not build here (see the install's native-build.log)")
+    from tracker.bundle_adjustment import residual_norms
+
+    K, poses, uv, inv_depth, patch_frame, edge_patch, edge_frame, target = _synthetic_problem(F=5, M=20, seed=5)
+    g = torch.Generator().manual_seed(6)
+    F = poses.shape[0]
+    noisy = se3_exp(torch.randn(F, 6, generator=g, dtype=torch.float64) * 0.01) @ poses
+    turn = torch.eye(4, dtype=torch.float64)
+    turn[0, 0] = turn[2, 2] = -1.0
+    noisy[4] = turn @ noisy[4]  # camera 4 turned round: the points it sees and its own lie behind the others
+    depth = inv_depth.clone()
+    target = target + 3 * torch.randn(target.shape, generator=g, dtype=torch.float64)
+    target[7, 1] = float("nan")
+    i = patch_frame[edge_patch]
+    reprojected, _, _ = transfer(noisy[i], noisy[edge_frame], uv[edge_patch], depth[edge_patch], K)
+    expected = (target - reprojected).norm(dim=-1)
+    pair_j_from_i = (noisy[:, None] @ inverse(noisy)[None]).reshape(F * F, 4, 4)
+    got = residual_norms(uv[edge_patch], depth[edge_patch], target, edge_frame * F + i, pair_j_from_i, K,
+                         use_kernels=use_kernels)
+    behind = (edge_frame == 4) | (i == 4)  # into camera 4, and its own patches into the others
+    assert torch.isinf(got[behind]).all() and torch.isinf(got[7])
+    ok = ~behind
+    ok[7] = False
+    assert (got[ok] - expected[ok]).abs().max() < 1e-9
+    assert expected[ok].mean() > 1.0  # the poses were perturbed: the errors are not all zero
