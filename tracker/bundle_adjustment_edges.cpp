@@ -26,6 +26,28 @@
 
 namespace {
 
+// One edge's projection: the patch centre uv (pixels in frame i) at inverse depth d, through j_from_i (M, 4x4 row
+// major), into frame j; residual r = target - projection.
+struct Projection {
+  double Z, iz, x, y, r[2], rn;
+};
+
+inline Projection project(const double* M, const double* uv, double d, const double* target, double fx, double fy,
+                          double cx, double cy) {
+  const double ray[3] = {(uv[0] - cx) / fx, (uv[1] - cy) / fy, 1.0};
+  double P[3];
+  for (int a = 0; a < 3; ++a) P[a] = M[4 * a] * ray[0] + M[4 * a + 1] * ray[1] + M[4 * a + 2] * ray[2] + M[4 * a + 3] * d;
+  Projection q;
+  q.Z = P[2];
+  q.iz = 1.0 / (std::abs(q.Z) < 1e-6 ? 1e-6 : q.Z);
+  q.x = P[0] * q.iz;
+  q.y = P[1] * q.iz;
+  q.r[0] = target[0] - (fx * q.x + cx);
+  q.r[1] = target[1] - (fy * q.y + cy);
+  q.rn = std::sqrt(q.r[0] * q.r[0] + q.r[1] * q.r[1]);
+  return q;
+}
+
 std::vector<torch::Tensor> edge_system(torch::Tensor uv, torch::Tensor inv_depth, torch::Tensor target,
                                        torch::Tensor weight, torch::Tensor pair, torch::Tensor j_from_i,
                                        torch::Tensor adT, torch::Tensor intrinsics, double huber, double min_depth) {
@@ -68,16 +90,11 @@ std::vector<torch::Tensor> edge_system(torch::Tensor uv, torch::Tensor inv_depth
     TORCH_CHECK(p >= 0 && p < NP, "edge_system: pair index out of range");
     const double* M = T + 16 * p;
     const double d = pd[e];
-    const double ray[3] = {(puv[2 * e] - cx) / fx, (puv[2 * e + 1] - cy) / fy, 1.0};
     const double t[3] = {M[3], M[7], M[11]};
-    double P[3];
-    for (int a = 0; a < 3; ++a) P[a] = M[4 * a] * ray[0] + M[4 * a + 1] * ray[1] + M[4 * a + 2] * ray[2] + t[a] * d;
-    const double Z = P[2];
-    const double iz = 1.0 / (std::abs(Z) < 1e-6 ? 1e-6 : Z);
-    const double x = P[0] * iz, y = P[1] * iz;
-    double r[2] = {pt[2 * e] - (fx * x + cx), pt[2 * e + 1] - (fy * y + cy)};
-    const double rn = std::sqrt(r[0] * r[0] + r[1] * r[1]);
-    const bool valid = Z > min_depth * d && std::isfinite(r[0]) && std::isfinite(r[1]) && rn < 128.0;
+    const Projection q = project(M, puv + 2 * e, d, pt + 2 * e, fx, fy, cx, cy);
+    const double iz = q.iz, x = q.x, y = q.y, rn = q.rn;
+    const double r[2] = {q.r[0], q.r[1]};
+    const bool valid = q.Z > min_depth * d && std::isfinite(r[0]) && std::isfinite(r[1]) && rn < 128.0;
     if (!valid) continue;  // zero residual and weight: contributes nothing
     const double robust = rn <= huber ? 1.0 : huber / std::max(rn, 1e-12);
     const double w[2] = {pw[2 * e] * robust, pw[2 * e + 1] * robust};
@@ -137,16 +154,8 @@ torch::Tensor residual_norms(torch::Tensor uv, torch::Tensor inv_depth, torch::T
   for (int64_t e = 0; e < E; ++e) {
     const int64_t p = pp[e];
     TORCH_CHECK(p >= 0 && p < NP, "residual_norms: pair index out of range");
-    const double* M = T + 16 * p;
-    const double d = pd[e];
-    const double ray[3] = {(puv[2 * e] - cx) / fx, (puv[2 * e + 1] - cy) / fy, 1.0};
-    double P[3];
-    for (int a = 0; a < 3; ++a) P[a] = M[4 * a] * ray[0] + M[4 * a + 1] * ray[1] + M[4 * a + 2] * ray[2] + M[4 * a + 3] * d;
-    const double Z = P[2];
-    const double iz = 1.0 / (std::abs(Z) < 1e-6 ? 1e-6 : Z);
-    const double r0 = pt[2 * e] - (fx * P[0] * iz + cx), r1 = pt[2 * e + 1] - (fy * P[1] * iz + cy);
-    const double rn = std::sqrt(r0 * r0 + r1 * r1);
-    po[e] = (Z > min_depth * d && std::isfinite(rn)) ? rn : std::numeric_limits<double>::infinity();
+    const Projection q = project(T + 16 * p, puv + 2 * e, pd[e], pt + 2 * e, fx, fy, cx, cy);
+    po[e] = (q.Z > min_depth * pd[e] && std::isfinite(q.rn)) ? q.rn : std::numeric_limits<double>::infinity();
   }
   return out;
 }

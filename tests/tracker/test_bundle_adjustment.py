@@ -68,20 +68,28 @@ def test_ba_downweights_outliers():
     assert (est[:, :3, 3] - poses[:, :3, 3]).abs().max() < 5e-3
 
 
+def _skip_without_kernels(use_kernels: bool) -> None:
+    if use_kernels and load_kernels() is None:
+        pytest.skip("the C++ bundle adjustment kernel did not build here (see the install's native-build.log)")
+
+
+def _perturbed(poses: torch.Tensor, seed: int, sigma: float = 0.01) -> tuple[torch.Tensor, torch.Generator]:
+    """The poses with a random left SE(3) perturbation each, and the generator for further draws."""
+    g = torch.Generator().manual_seed(seed)
+    return se3_exp(torch.randn(poses.shape[0], 6, generator=g, dtype=torch.float64) * sigma) @ poses, g
+
+
 @pytest.mark.parametrize("use_kernels", [True, False], ids=["cpp", "torch"])
 def test_pairwise_step_matches_the_per_edge_reference(use_kernels):
     """The step built per pose pair (Ji = -Jj Ad), with its per-edge work in C++ or in torch, equals the per-edge
     reference: random weights, fixed poses and depths, an edge behind its camera (invalid), one with a large residual
     (robust weight), one beyond 128 px and one not finite (both invalid)."""
-    if use_kernels and load_kernels() is None:
-        pytest.skip("the C++ bundle adjustment kernel did not build here (see the install's native-build.log)")
+    _skip_without_kernels(use_kernels)
     from tracker.bundle_adjustment import gauss_newton_step
     from tracker.bundle_adjustment_reference import gauss_newton_step_reference
 
     K, poses, uv, inv_depth, patch_frame, edge_patch, edge_frame, target = _synthetic_problem(F=7, M=25, seed=3)
-    g = torch.Generator().manual_seed(4)
-    F = poses.shape[0]
-    noisy = se3_exp(torch.randn(F, 6, generator=g, dtype=torch.float64) * 0.01) @ poses
+    noisy, g = _perturbed(poses, seed=4)
     depth = inv_depth * (1 + 0.1 * torch.randn(len(inv_depth), generator=g, dtype=torch.float64))
     depth[0] = -0.5  # this patch's edges land behind their cameras
     target = target + torch.randn(target.shape, generator=g, dtype=torch.float64)
@@ -118,14 +126,12 @@ def test_disabled_kernels_fall_back_to_torch(monkeypatch):
 def test_residual_norms_match_transfer(use_kernels):
     """The outlier gate's reprojection errors (C++ or torch) are the distances from `transfer`'s reprojections, per
     edge, with inf for an edge behind its camera and for a target that is not finite."""
-    if use_kernels and load_kernels() is None:
-        pytest.skip("the C++ bundle adjustment kernel did not build here (see the install's native-build.log)")
+    _skip_without_kernels(use_kernels)
     from tracker.bundle_adjustment import residual_norms
 
     K, poses, uv, inv_depth, patch_frame, edge_patch, edge_frame, target = _synthetic_problem(F=5, M=20, seed=5)
-    g = torch.Generator().manual_seed(6)
+    noisy, g = _perturbed(poses, seed=6)
     F = poses.shape[0]
-    noisy = se3_exp(torch.randn(F, 6, generator=g, dtype=torch.float64) * 0.01) @ poses
     turn = torch.eye(4, dtype=torch.float64)
     turn[0, 0] = turn[2, 2] = -1.0
     noisy[4] = turn @ noisy[4]  # camera 4 turned round: the points it sees and its own lie behind the others
