@@ -50,19 +50,32 @@ def robust_weights(r: torch.Tensor, huber: float) -> torch.Tensor:
     return torch.where(norm <= huber, torch.ones_like(norm), huber / norm.clamp_min(1e-12))
 
 
+def pair_transforms(cam_from_world: torch.Tensor) -> torch.Tensor:
+    """(F, 4, 4) cam_from_world -> (F*F, 4, 4) j_from_i of every pair of frames, row j * F + i."""
+    F = cam_from_world.shape[0]
+    return (cam_from_world[:, None] @ inverse(cam_from_world)[None]).reshape(F * F, 4, 4)
+
+
+def _project(uv: torch.Tensor, d: torch.Tensor, j_from_i: torch.Tensor, intrinsics: torch.Tensor,
+             target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per edge: the patch centre uv (E, 2) at inverse depth d (E,) through j_from_i (E, 4, 4) -> (P (E, 3), the
+    point times d in frame j, and the residual target - projection (E, 2)); the C++ kernel's `project`."""
+    fx, fy, cx, cy = intrinsics
+    ray = torch.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy, torch.ones_like(d)], -1)  # (E, 3)
+    P = (j_from_i[:, :3, :3] * ray[:, None, :]).sum(-1) + j_from_i[:, :3, 3] * d[:, None]  # (E, 3)
+    X, Y, Z = P.unbind(-1)
+    iz = 1.0 / torch.where(Z.abs() < 1e-6, torch.full_like(Z, 1e-6), Z)
+    return P, target - torch.stack([fx * X * iz + cx, fy * Y * iz + cy], -1)
+
+
 def _edge_terms(problem: BAProblem, j_from_i: torch.Tensor, inv_depth: torch.Tensor, huber: float):
     """Per edge: residual r (E, 2), weight w (E, 2) (zero where invalid), Jj (E, 2, 6) and Jd (E, 2); j_from_i is
     each edge's (E, 4, 4)."""
-    fx, fy, cx, cy = problem.intrinsics
     k = problem.edge_patch
-    uv, d = problem.uv[k], inv_depth[k]  # (E, 2), (E,)
-    ray = torch.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy, torch.ones_like(d)], -1)  # (E, 3)
+    d = inv_depth[k]  # (E,)
     t = j_from_i[:, :3, 3]  # (E, 3)
-    P = (j_from_i[:, :3, :3] * ray[:, None, :]).sum(-1) + t * d[:, None]  # (E, 3): (X, Y, Z) of (P, d) in j
-    X, Y, Z = P.unbind(-1)
-    iz = 1.0 / torch.where(Z.abs() < 1e-6, torch.full_like(Z, 1e-6), Z)
-    x, y = X * iz, Y * iz
-    r = problem.target - torch.stack([fx * x + cx, fy * y + cy], -1)
+    P, r = _project(problem.uv[k], d, j_from_i, problem.intrinsics, problem.target)
+    Z = P[:, 2]
     valid = (Z > MIN_DEPTH * d) & torch.isfinite(r).all(-1) & (r.norm(dim=-1) < 128)
     r = torch.where(valid[:, None], r, torch.zeros_like(r))
     w = problem.weight * robust_weights(r, huber) * valid[:, None]
@@ -197,7 +210,7 @@ def gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_dept
     dtype = cam_from_world.dtype
     lay = layout if layout is not None else system_layout(problem, F)
     k, pair = lay.k, lay.pair
-    pair_j_from_i = (cam_from_world[:, None] @ inverse(cam_from_world)[None]).reshape(F * F, 4, 4)  # [j * F + i]
+    pair_j_from_i = pair_transforms(cam_from_world)  # [j * F + i]
     AdT = adjoint(pair_j_from_i).transpose(1, 2)  # (F*F, 6, 6)
     kernels = load_kernels() if use_kernels else None
     if kernels is not None:  # the same terms, in one C++ pass
@@ -241,14 +254,9 @@ def residual_norms(uv: torch.Tensor, inv_depth: torch.Tensor, target: torch.Tens
     kernels = load_kernels() if use_kernels else None
     if kernels is not None and hasattr(kernels, "residual_norms"):
         return kernels.residual_norms(uv, inv_depth, target, pair, pair_j_from_i, intrinsics, MIN_DEPTH)
-    fx, fy, cx, cy = intrinsics
-    j_from_i = pair_j_from_i[pair]
-    ray = torch.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy, torch.ones_like(inv_depth)], -1)  # (E, 3)
-    P = (j_from_i[:, :3, :3] @ ray[..., None])[..., 0] + j_from_i[:, :3, 3] * inv_depth[:, None]  # (E, 3) in j
-    Z = P[:, 2]
-    iz = 1.0 / torch.where(Z.abs() < 1e-6, torch.full_like(Z, 1e-6), Z)
-    r = (target - torch.stack([fx * P[:, 0] * iz + cx, fy * P[:, 1] * iz + cy], -1)).norm(dim=-1)
-    return torch.where((Z > MIN_DEPTH * inv_depth) & torch.isfinite(r), r, torch.full_like(r, float("inf")))
+    P, residual = _project(uv, inv_depth, pair_j_from_i[pair], intrinsics, target)
+    r = residual.norm(dim=-1)
+    return torch.where((P[:, 2] > MIN_DEPTH * inv_depth) & torch.isfinite(r), r, torch.full_like(r, float("inf")))
 
 
 def bundle_adjust(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch.Tensor, iterations: int = 2,

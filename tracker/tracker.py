@@ -14,7 +14,7 @@ from typing import Optional, Union
 import numpy as np
 import torch
 
-from tracker.bundle_adjustment import BAProblem, bundle_adjust, residual_norms
+from tracker.bundle_adjustment import BAProblem, bundle_adjust, pair_transforms, residual_norms
 from tracker.config import TrackerConfig
 from tracker.correspondence import CorrespondenceOperator, FrameImage, KLTOperator
 from tracker.events import KeyframeEvent, TrackingLost
@@ -370,10 +370,9 @@ class Tracker:
         or too close to the camera); src_slot, dst_slot (E,) the edges' slots. The transforms are formed once per
         pair of slots, not per edge."""
         n, e = self.n, self.num_edges
-        T = self.cam_from_world[:n]
         src, patch = torch.from_numpy(src_slot), torch.from_numpy(self.edge_patch[:e])
         r = residual_norms(self.uv[src, patch], self.inv_depth[src, patch], torch.from_numpy(self.edge_target[:e]),
-                           torch.from_numpy(dst_slot * n + src_slot), (T[:, None] @ inverse(T)[None]).reshape(n * n, 4, 4),
+                           torch.from_numpy(dst_slot * n + src_slot), pair_transforms(self.cam_from_world[:n]),
                            self.intrinsics)
         return r.numpy()
 

@@ -127,7 +127,7 @@ def test_residual_norms_match_transfer(use_kernels):
     """The outlier gate's reprojection errors (C++ or torch) are the distances from `transfer`'s reprojections, per
     edge, with inf for an edge behind its camera and for a target that is not finite."""
     _skip_without_kernels(use_kernels)
-    from tracker.bundle_adjustment import residual_norms
+    from tracker.bundle_adjustment import pair_transforms, residual_norms
 
     K, poses, uv, inv_depth, patch_frame, edge_patch, edge_frame, target = _synthetic_problem(F=5, M=20, seed=5)
     noisy, g = _perturbed(poses, seed=6)
@@ -141,7 +141,7 @@ def test_residual_norms_match_transfer(use_kernels):
     i = patch_frame[edge_patch]
     reprojected, _, _ = transfer(noisy[i], noisy[edge_frame], uv[edge_patch], depth[edge_patch], K)
     expected = (target - reprojected).norm(dim=-1)
-    pair_j_from_i = (noisy[:, None] @ inverse(noisy)[None]).reshape(F * F, 4, 4)
+    pair_j_from_i = pair_transforms(noisy)
     got = residual_norms(uv[edge_patch], depth[edge_patch], target, edge_frame * F + i, pair_j_from_i, K,
                          use_kernels=use_kernels)
     behind = (edge_frame == 4) | (i == 4)  # into camera 4, and its own patches into the others
