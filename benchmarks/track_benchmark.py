@@ -21,7 +21,7 @@ from dataparsers.detect import open_stream
 from dataparsers.synthetic.writer import generate_sequence
 from tracker.config import TrackerConfig
 from tracker.native_kernels import load_kernels
-from tracker.tracker import Tracker
+from tracker.run import tracker_for
 from tracker.trajectory_io import ate_rmse
 
 REPO = Path(__file__).resolve().parents[1]
@@ -40,7 +40,7 @@ def sequences(frames: int, cache: Path):
 
 def run_tracker(stream, config: TrackerConfig):
     images = [stream.image(i) for i in range(len(stream))]  # decode outside the timing, as a camera would
-    tracker = Tracker(config, stream.intrinsics.as_array())
+    tracker = tracker_for(stream, config)
     start = time.perf_counter()
     for record, image in zip(stream.records, images):
         tracker(record.timestamp, image)

@@ -76,11 +76,11 @@ def _track(stream, config: TrackerConfig, run_dir: Path, fps: Optional[float], o
     import torch
 
     from dataparsers.stream import DataError
-    from tracker.tracker import Tracker
+    from tracker.run import tracker_for
 
     put = sender(out, parent)
     torch.set_num_threads(1)  # small operations: threads would only fight the trainer's
-    tracker = Tracker(config, stream.intrinsics.as_array())
+    tracker = tracker_for(stream, config)
     start = time.perf_counter()
 
     def snapshot(save: bool, final: bool = False, trajectory: Optional[Trajectory] = None) -> None:

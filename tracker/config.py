@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, Optional
 
 
 @dataclass(frozen=True)
@@ -12,6 +12,12 @@ class TrackerConfig:
 
     patches_per_frame: int = 96
     """Patches per frame (M)."""
+    max_pixels: Optional[int] = None
+    """Frames with more pixels than this are tracked downscaled to about this many (events still carry the input
+    image, intrinsics and patch coordinates at its size); 0: always at the input size; None: the dataset's
+    convention (`FrameStream.tracking_pixels`: 320x240 for 7-Scenes, TUM and ScanNet as NeRF-VO, else the input
+    size). The 7-Scenes frames at their 640x480 gave 27.9 cm ATE at 17.7 fps, at 320x240 3.3 cm; the KITTI snippet
+    at its 1226x370 4.0 cm, downscaled to 795x240 13.8 cm and to 504x152 61 cm."""
     patch_size: int = 3
     """Side of each square patch in pixels."""
     patch_selection: Literal["random", "gradient"] = "gradient"

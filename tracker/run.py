@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -26,6 +26,14 @@ class TrackingRun:
     """Why tracking stopped before the end (a frame that could not be read), or None."""
 
 
+def tracker_for(stream, config: TrackerConfig) -> Tracker:
+    """A tracker for `stream` (a `dataparsers.stream.FrameStream`): its intrinsics, and `max_pixels` from the
+    dataset's convention where the config leaves it None."""
+    if config.max_pixels is None:
+        config = replace(config, max_pixels=stream.tracking_pixels or 0)
+    return Tracker(config, stream.intrinsics.as_array())
+
+
 def track_stream(stream, config: TrackerConfig, out: Path, on_events: Optional[Callable[[list[Event]], None]] = None,
                  console=None) -> TrackingRun:
     """Tracks `stream` (a `dataparsers.stream.FrameStream`) in order, rewriting `out` (TUM) every SAVE_EVERY frames
@@ -33,7 +41,7 @@ def track_stream(stream, config: TrackerConfig, out: Path, on_events: Optional[C
     returned in `failed`."""
     from dataparsers.stream import DataError
 
-    tracker = Tracker(config, stream.intrinsics.as_array())
+    tracker = tracker_for(stream, config)
     emit = on_events or (lambda events: None)
     start = time.perf_counter()
     failed: Optional[str] = None

@@ -48,9 +48,14 @@ class Tracker:
     def __init__(self, config: TrackerConfig, intrinsics, operator: Optional[CorrespondenceOperator] = None):
         """intrinsics: fx fy cx cy at the size of the images that will be passed in."""
         self.config = config
-        self.intrinsics = torch.as_tensor(np.asarray(intrinsics, np.float64))
-        if self.intrinsics.shape != (4,) or not torch.isfinite(self.intrinsics).all() or (self.intrinsics[:2] <= 0).any():
+        self.input_intrinsics = torch.as_tensor(np.asarray(intrinsics, np.float64))
+        valid = torch.isfinite(self.input_intrinsics).all() and (self.input_intrinsics[:2] > 0).all()
+        if self.input_intrinsics.shape != (4,) or not valid:
             raise ValueError(f"intrinsics must be 4 finite values fx fy cx cy with fx, fy > 0, got {intrinsics}")
+        # Those of the working size (`max_pixels`), set at the first frame; patch coordinates are in its pixels.
+        self.intrinsics = self.input_intrinsics.clone()
+        self.working_size: Optional[tuple[int, int]] = None
+        """(width, height) that frames are tracked at, where smaller than the input's; None: the input's size."""
         self.operator = operator or KLTOperator(config.klt_window, config.klt_levels, config.forward_backward_px)
         self.rng = np.random.default_rng(config.seed)
         B, M = config.removal_window + 1, config.patches_per_frame
@@ -96,6 +101,7 @@ class Tracker:
             raise ValueError(f"frame {len(self.timestamps)}: expected (H, W, 3) uint8 RGB, got {image.shape} {image.dtype}")
         if self.image_shape is None:
             self.image_shape = image.shape[:2]
+            self._choose_working_size()
         elif image.shape[:2] != self.image_shape:
             raise ValueError(
                 f"frame {len(self.timestamps)}: size {image.shape[1]}x{image.shape[0]} differs from the first frame's "
@@ -103,7 +109,7 @@ class Tracker:
             )
         index = len(self.timestamps)
         self.timestamps.append(float(timestamp))
-        frame = self.operator.prepare(image)
+        frame = self.operator.prepare(self._working_image(image))
         events: list[Event] = []
 
         if not self.initialized and self.n > 0:
@@ -196,6 +202,37 @@ class Tracker:
         )
 
     # ---- frames and patches --------------------------------------------------------------------------------------
+
+    def _choose_working_size(self) -> None:
+        """Frames of more than `max_pixels` pixels are tracked downscaled to about that many (the window, flow and
+        keyframe thresholds are in pixels of a 320x240 frame, as NeRF-VO runs DPVO on 7-Scenes and TUM); intrinsics
+        are scaled as the image (pixel centres at +0.5)."""
+        h, w = self.image_shape
+        if not self.config.max_pixels or h * w <= self.config.max_pixels:
+            return
+        s = float(np.sqrt(self.config.max_pixels / (h * w)))
+        size = (max(1, round(w * s)), max(1, round(h * s)))
+        sx, sy = size[0] / w, size[1] / h
+        fx, fy, cx, cy = self.input_intrinsics.tolist()
+        self.intrinsics = torch.tensor([fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5],
+                                       dtype=torch.float64)
+        self.working_size = size
+        LOGGER.info("tracking %dx%d frames at %dx%d", w, h, *size)
+
+    def _working_image(self, image: np.ndarray) -> np.ndarray:
+        if self.working_size is None:
+            return image
+        import cv2
+
+        return cv2.resize(image, self.working_size, interpolation=cv2.INTER_AREA)
+
+    def _to_input_pixels(self, uv: np.ndarray) -> np.ndarray:
+        """(..., 2) pixel coordinates at the working size -> at the input's size."""
+        if self.working_size is None:
+            return uv
+        h, w = self.image_shape
+        scale = np.array([w / self.working_size[0], h / self.working_size[1]])
+        return (uv + 0.5) * scale - 0.5
 
     def _probe_motion(self, frame: FrameImage) -> tuple[bool, bool]:
         """(enough correspondences to the last accepted frame, median flow above the motion probe's bound)."""
@@ -439,8 +476,8 @@ class Tracker:
             frame_index=index,
             timestamp=self.timestamps[index],
             image=self.rgb[slot],
-            intrinsics=self.intrinsics.numpy().copy(),
-            patch_uv=self.uv[slot].numpy().copy(),
+            intrinsics=self.input_intrinsics.numpy().copy(),
+            patch_uv=self._to_input_pixels(self.uv[slot].numpy().copy()),
             patch_depth=window_depth[-1],
             window_frame_indices=self.frame_index[window].copy(),
             window_world_from_cam=inverse(self.cam_from_world[window]).numpy(),

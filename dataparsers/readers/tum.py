@@ -86,5 +86,6 @@ def read_tum(root: Path) -> FrameStream:
     width, height = image_size(records[0].image_path)
     intr = Intrinsics(640, 480, fx, fy, cx, cy, distortion).resized(width, height)
     return FrameStream(
-        name=root.name, root=root, records=records, native_intrinsics=intr, depth_scale=5000.0
+        name=root.name, root=root, records=records, native_intrinsics=intr, depth_scale=5000.0,
+        tracking_pixels=320 * 240
     )

@@ -148,3 +148,40 @@ def test_interpolated_pose_follows_rotation_and_centre():
             continue
         expected = Slerp([0, 1], Rotation.concatenate([ra[k], rb[k]]))([fractions[k]]).as_matrix()[0]
         np.testing.assert_allclose(ours[k], expected, atol=1e-9)
+
+
+def test_large_frames_are_tracked_at_the_working_size(sequence):
+    """Frames at twice the size (nearest-neighbour, so that the tracker's area downscaling gives the originals back
+    exactly) with `max_pixels` at the originals' pixel count: the same trajectory as the originals', and events in
+    the large frames' pixels, image and intrinsics."""
+    small, small_events = _track(sequence, range(30), keyframe_threshold=2.0, max_pixels=0)
+    fx, fy, cx, cy = sequence.intrinsics.as_array()
+    large_intrinsics = np.array([2 * fx, 2 * fy, (cx + 0.5) * 2 - 0.5, (cy + 0.5) * 2 - 0.5])
+    tracker = Tracker(TrackerConfig(keyframe_threshold=2.0, max_pixels=160 * 120), large_intrinsics)
+    large_events = []
+    for i in range(30):
+        image = cv2.resize(sequence.image(i), (320, 240), interpolation=cv2.INTER_NEAREST)
+        large_events += tracker(float(i), image)
+    large, last = tracker.terminate()
+    large_events += last
+    assert tracker.working_size == (160, 120)
+    np.testing.assert_allclose(large.world_from_cam, small.world_from_cam, atol=1e-9)
+    small_kf = [e for e in small_events if isinstance(e, KeyframeEvent)]
+    large_kf = [e for e in large_events if isinstance(e, KeyframeEvent)]
+    assert [e.frame_index for e in large_kf] == [e.frame_index for e in small_kf] and large_kf
+    for a, b in zip(small_kf, large_kf):
+        np.testing.assert_allclose(b.patch_uv, (a.patch_uv + 0.5) * 2 - 0.5, atol=1e-9)
+        np.testing.assert_allclose(b.patch_depth, a.patch_depth, rtol=1e-9)
+        assert b.image.shape == (240, 320, 3)
+        np.testing.assert_array_equal(b.intrinsics, large_intrinsics)
+
+
+def test_the_working_size_follows_the_dataset_unless_set(sequence):
+    from dataclasses import replace
+
+    from tracker.run import tracker_for
+
+    convention = replace(sequence, tracking_pixels=80 * 60)
+    assert tracker_for(convention, TrackerConfig()).config.max_pixels == 80 * 60
+    assert tracker_for(convention, TrackerConfig(max_pixels=0)).config.max_pixels == 0
+    assert tracker_for(replace(sequence, tracking_pixels=None), TrackerConfig()).config.max_pixels == 0
