@@ -198,6 +198,13 @@ class NerfVODataParser(DataParser):
             raise DataError(f"{run_dir}: cannot replay the run ({err})") from None
         if not keyframes:
             raise DataError(f"{run_dir / 'keyframes.txt'}: no keyframes")
+        size = (stream.intrinsics.width, stream.intrinsics.height)
+        for keyframe in keyframes:
+            h, w = keyframe.image.shape[:2]
+            if (w, h) != size:
+                raise DataError(f"{run_dir / 'keyframes' / f'{keyframe.frame_index:06d}.png'}: a {w}x{h} keyframe, "
+                                f"but the frames are read at {size[0]}x{size[1]} (the run was made with another "
+                                f"--pipeline.datamanager.dataparser.resize: give the same, or a new run directory)")
         self._replayed = keyframes, transform
         return self._replayed
 

@@ -52,10 +52,10 @@ class Tracker:
         valid = torch.isfinite(self.input_intrinsics).all() and (self.input_intrinsics[:2] > 0).all()
         if self.input_intrinsics.shape != (4,) or not valid:
             raise ValueError(f"intrinsics must be 4 finite values fx fy cx cy with fx, fy > 0, got {intrinsics}")
-        # Those of the working size (`max_pixels`), set at the first frame; patch coordinates are in its pixels.
+        # The intrinsics at the working size (`max_pixels`), set at the first frame, in whose pixels the patch
+        # coordinates are; working_size: the (width, height) frames are tracked at, None where it is the input's.
         self.intrinsics = self.input_intrinsics.clone()
         self.working_size: Optional[tuple[int, int]] = None
-        """(width, height) that frames are tracked at, where smaller than the input's; None: the input's size."""
         self.operator = operator or KLTOperator(config.klt_window, config.klt_levels, config.forward_backward_px)
         self.rng = np.random.default_rng(config.seed)
         B, M = config.removal_window + 1, config.patches_per_frame

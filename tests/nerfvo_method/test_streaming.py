@@ -17,7 +17,7 @@ def sequence40(tmp_path_factory):
     return generate_sequence(tmp_path_factory.mktemp("s40") / "seq", num_frames=40, width=64, height=48, seed=3)
 
 
-def _pipeline(data, run_dir, fps=None):
+def _pipeline(data, run_dir, fps=None, resize=None):
     from nerfvo_method.method import build_method
     from nerfvo_method.profiles import apply_cpu_profile
 
@@ -26,6 +26,7 @@ def _pipeline(data, run_dir, fps=None):
     datamanager = config.pipeline.datamanager
     datamanager.dataparser.data = data
     datamanager.dataparser.run_dir = run_dir
+    datamanager.dataparser.resize = resize
     datamanager.train_num_rays_per_batch = 128
     datamanager.fps = fps
     return config.pipeline.setup(device="cpu", test_mode="val")
@@ -97,6 +98,11 @@ def test_a_run_directory_replays_into_the_same_store(sequence40, tmp_path):
     assert torch.allclose(replay.store.depth[:k], live.depth[:k], rtol=1e-3, atol=1e-3)  # stored as float16
     assert len(replay.train_dataset) == k  # ns-viewer / ns-export see the keyframes only
     assert pipeline.model.num_train_data == 40 == _pipeline(sequence40, tmp_path).model.num_train_data
+    # the same run read at another size: one error naming a keyframe file, not a failure inside the store
+    from dataparsers.stream import DataError
+
+    with pytest.raises(DataError, match=r"keyframes/\d{6}\.png: a 64x48 keyframe, but the frames are read at 32x24"):
+        _pipeline(sequence40, tmp_path, resize=(32, 24))
 
 
 def test_a_frame_that_fails_mid_stream_stops_training_with_its_error(sequence40, tmp_path, monkeypatch):
