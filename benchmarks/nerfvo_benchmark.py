@@ -97,19 +97,24 @@ def colmap_trajectory(data: Path, out: Path) -> Path:
     return path
 
 
+def train_command(data: Path, name: str, run_root: Path, iterations: int, seed: int, extra: list[str]) -> list[str]:
+    """The benchmark's `ns-train nerfvo` call: a run named `name` under `run_root` (timestamp 'run'), no evaluation
+    during training, the sequence at the benchmark's frame size; `extra` appended."""
+    size = frame_size(data)
+    return [str(BIN / "ns-train"), "nerfvo", "--data", str(data), "--output-dir", str(run_root),
+            "--experiment-name", name, "--timestamp", "run", "--max-num-iterations", str(iterations),
+            "--vis", "tensorboard", "--machine.seed", str(seed), "--steps-per-eval-image", "1000000",
+            "--steps-per-eval-batch", "1000000", "--steps-per-eval-all-images", "1000000",
+            "--logging.local-writer.max-log-size", "0",
+            *([PARSER + "resize", *map(str, size)] if size is not None else []), *extra]
+
+
 def run_one(data: Path, variant: str, seed: int, args, out: Path) -> dict:
-    run_root = out / "runs"
     name = run_name(data, variant, seed)
     extra = list(VARIANTS[variant])
     if variant == "colmap-nerfacto":
         extra += [PARSER + "poses-file", str(colmap_trajectory(data, out))]
-    if frame_size(data) is not None:
-        extra += [PARSER + "resize", *map(str, frame_size(data))]
-    train = [str(BIN / "ns-train"), "nerfvo", "--data", str(data), "--output-dir", str(run_root),
-             "--experiment-name", name, "--timestamp", "run", "--max-num-iterations", str(args.iterations),
-             "--vis", "tensorboard", "--machine.seed", str(seed), "--steps-per-eval-image", "1000000",
-             "--steps-per-eval-batch", "1000000", "--steps-per-eval-all-images", "1000000",
-             "--logging.local-writer.max-log-size", "0", *extra]
+    train = train_command(data, name, out / "runs", args.iterations, seed, extra)
     run_dir = run_directory(data, variant, seed, out)
     if not (run_dir / "metrics" / "metrics.json").is_file():
         result = subprocess.run(train, capture_output=True, text=True)

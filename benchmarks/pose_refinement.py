@@ -23,7 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.nerfvo_benchmark import BIN, PARSER, REPO, frame_size, resolve_sequence  # noqa: E402
+from benchmarks.nerfvo_benchmark import PARSER, REPO, frame_size, resolve_sequence, train_command  # noqa: E402
 
 
 def perturbed_keyframes(gt_world_from_cam: np.ndarray, every: int, sigma_m: float, sigma_deg: float,
@@ -61,14 +61,9 @@ def run_one(data: Path, seed: int, args, extra: list[str]) -> tuple[float, float
     write_tum(start, stream.timestamps[frames], poses)
     run_dir = args.out / "runs" / name / "nerfvo" / "run"
     if not (run_dir / "trajectory_refined.txt").is_file():
-        size = frame_size(data)
-        train = [str(BIN / "ns-train"), "nerfvo", "--data", str(data), "--output-dir", str(args.out / "runs"),
-                 "--experiment-name", name, "--timestamp", "run", "--max-num-iterations", str(args.iterations),
-                 "--vis", "tensorboard", "--machine.seed", str(seed), "--steps-per-eval-image", "1000000",
-                 "--steps-per-eval-batch", "1000000", "--steps-per-eval-all-images", "1000000",
-                 "--logging.local-writer.max-log-size", "0", PARSER + "pose-source", "file",
-                 PARSER + "poses-file", str(start), PARSER + "dense-prior", "none",
-                 *([PARSER + "resize", *map(str, size)] if size else []), *extra]
+        train = train_command(data, name, args.out / "runs", args.iterations, seed,
+                              [PARSER + "pose-source", "file", PARSER + "poses-file", str(start),
+                               PARSER + "dense-prior", "none", *extra])
         result = subprocess.run(train, capture_output=True, text=True)
         if result.returncode != 0:
             raise SystemExit(f"{name}: ns-train failed:\n{result.stderr[-2000:]}")

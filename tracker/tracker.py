@@ -42,6 +42,12 @@ class Trajectory:
     """(N,) bool: tracking was lost at the frame (its pose was coasted)"""
 
 
+def rescale_pixels(uv: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """(..., 2) pixel coordinates (a principal point too) in an image resized by `scale` (2,) per axis, pixel
+    centres at integers."""
+    return (uv + 0.5) * scale - 0.5
+
+
 class Tracker:
     """DPVO-style sparse patch visual odometry with a pluggable correspondence operator."""
 
@@ -212,10 +218,10 @@ class Tracker:
             return
         s = float(np.sqrt(self.config.max_pixels / (h * w)))
         size = (max(1, round(w * s)), max(1, round(h * s)))
-        sx, sy = size[0] / w, size[1] / h
-        fx, fy, cx, cy = self.input_intrinsics.tolist()
-        self.intrinsics = torch.tensor([fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5],
-                                       dtype=torch.float64)
+        scale = np.array([size[0] / w, size[1] / h])
+        fx, fy, cx, cy = self.input_intrinsics.numpy()
+        self.intrinsics = torch.from_numpy(np.concatenate([np.array([fx, fy]) * scale,
+                                                           rescale_pixels(np.array([cx, cy]), scale)]))
         self.working_size = size
         LOGGER.info("tracking %dx%d frames at %dx%d", w, h, *size)
 
@@ -231,8 +237,7 @@ class Tracker:
         if self.working_size is None:
             return uv
         h, w = self.image_shape
-        scale = np.array([w / self.working_size[0], h / self.working_size[1]])
-        return (uv + 0.5) * scale - 0.5
+        return rescale_pixels(uv, np.array([w / self.working_size[0], h / self.working_size[1]]))
 
     def _probe_motion(self, frame: FrameImage) -> tuple[bool, bool]:
         """(enough correspondences to the last accepted frame, median flow above the motion probe's bound)."""
