@@ -34,20 +34,31 @@ class NerfVOField(NerfactoField):
 
     def forward(self, ray_samples: RaySamples, compute_normals: bool = False) -> Dict[FieldHeadNames, Tensor]:
         # ray_samples: (R, S)
+        if not compute_normals:
+            return self._forward_without_normals(ray_samples)
         k = self.normal_num_rays
-        if not (compute_normals and self.training and 0 < k < ray_samples.shape[0] and self.use_pred_normals):
-            return super().forward(ray_samples, compute_normals=compute_normals)
+        if not (self.training and 0 < k < ray_samples.shape[0] and self.use_pred_normals):
+            return super().forward(ray_samples, compute_normals=True)
         with_normals = super().forward(ray_samples[:k], compute_normals=True)
         rest = ray_samples[k:]
-        self.use_pred_normals = False  # nerfacto's get_outputs reads it per call
-        try:
-            without = super().forward(rest, compute_normals=False)
-        finally:
-            self.use_pred_normals = True
+        without = self._forward_without_normals(rest)
         # Stand-in: a surface facing the camera, for which both of nerfacto's normal losses are exactly zero.
         facing = -rest.frustums.directions.detach()
         without[FieldHeadNames.NORMALS] = without[FieldHeadNames.PRED_NORMALS] = facing
         return {name: torch.cat([with_normals[name], without[name]]) for name in with_normals}
+
+    def _forward_without_normals(self, ray_samples: RaySamples) -> Dict[FieldHeadNames, Tensor]:
+        """nerfacto's forward without the predicted-normal MLP, whose output nerfacto reads only when it also asks
+        for the density-gradient normals (`compute_normals`, = `predict_normals`); nerfacto's field runs the MLP on
+        every sample whenever it was built with it. Measured on a finished run's 320x240 views (CPU profile, no
+        normals asked): 0.26 s of a 1.5 s render."""
+        if not self.use_pred_normals:
+            return super().forward(ray_samples, compute_normals=False)
+        self.use_pred_normals = False  # nerfacto's get_outputs reads it per call
+        try:
+            return super().forward(ray_samples, compute_normals=False)
+        finally:
+            self.use_pred_normals = True
 
     def get_normals(self) -> Float[Tensor, "*batch 3"]:
         # The gradient asked for is the positions' only: tell the C++ hash grid not to build the table's.

@@ -178,3 +178,27 @@ def test_normals_of_the_first_rays_only_give_the_same_losses_over_those_rays(tin
     for name, value in expected.items():
         assert torch.isclose(part_losses[name], value, rtol=1e-4), name
     assert torch.isclose(part_losses["depth_loss"], full_losses["depth_loss"], rtol=1e-5)
+
+
+def test_a_render_without_normals_skips_the_predicted_normal_mlp(tiny_sequence, tmp_path):
+    """Evaluation renders with `predict_normals` off: the predicted-normal MLP, whose output nerfacto would not read,
+    is not run, and the colours and depths are those of nerfacto's field with it."""
+    from nerfstudio.fields.nerfacto_field import NerfactoField
+
+    pipeline = _pipeline(tiny_sequence, tmp_path, pose_source="ground-truth", dense_prior="none")
+    pipeline.eval()
+    model = pipeline.model
+    assert model.field.use_pred_normals
+    ray_bundle, _ = pipeline.datamanager.next_train(0)
+    ray_samples, _, _ = model.proposal_sampler(model.collider(ray_bundle), density_fns=model.density_fns)
+    calls = []
+    handle = model.field.mlp_pred_normals.register_forward_hook(lambda *args: calls.append(1))
+    with torch.no_grad():
+        ours = model.field(ray_samples, compute_normals=False)
+        assert not calls
+        nerfacto = NerfactoField.forward(model.field, ray_samples, compute_normals=False)
+        assert calls  # the hook sees the MLP when nerfacto's own forward runs it
+    handle.remove()
+    assert model.field.use_pred_normals  # restored
+    for name, value in ours.items():
+        assert torch.equal(value, nerfacto[name]), name
