@@ -36,6 +36,12 @@ class NerfVOModelConfig(NerfactoModelConfig):
     """Weight of the normal-consistency (MonoSDF) loss against the prior normals."""
     predict_normals: bool = True
     """Render normals from the density gradient (needed by the normal loss)."""
+    orientation_loss_mult: float = 0.0
+    """nerfacto's orientation loss on the density-gradient normals (nerfacto: 1e-4). Not in NeRF-VO's loss (rgb,
+    depth, normal, proposal and distortion); 0 leaves it out."""
+    pred_normal_loss_mult: float = 0.0
+    """nerfacto's predicted-normal loss (nerfacto: 1e-3), which trains a second MLP to predict the density-gradient
+    normals. Not in NeRF-VO's loss; at 0 the MLP is not run and `pred_normals` are the density-gradient normals."""
     normal_num_rays: Optional[int] = None
     """In training, the density-gradient normals (and the normal loss) of this many rays of each batch only, those
     with a prior normal first (nerfacto's orientation and predicted-normal losses too, as means over those rays).
@@ -84,6 +90,10 @@ class NerfVOModel(NerfactoModel):
         # The normal loss trains the density through its gradient (second order), not only through the weights.
         self.field.differentiable_normals = self.config.normal_loss_mult > 0 and self.config.predict_normals
         self.field.normal_num_rays = self.config.normal_num_rays or 0
+        self.field.predicted_normals_trained = self.config.pred_normal_loss_mult > 0
+        losses_on_normals = (self.config.normal_loss_mult, self.config.orientation_loss_mult,
+                             self.config.pred_normal_loss_mult)
+        self.field.density_normals_trained = self.config.predict_normals and any(m > 0 for m in losses_on_normals)
         # Joint pose optimisation: one SE(3) correction per keyframe slot. Only keyframes out of the tracker's window
         # are refined (those inside take the tracker's updates) and never the first, the gauge. (nerfstudio's
         # `non_trainable_camera_indices` index the batch of requested cameras, not the cameras: with it, the first
@@ -118,11 +128,14 @@ class NerfVOModel(NerfactoModel):
         if not self.training:
             return loss_dict
         rays, k = len(outputs["rgb"]), self.field.normal_num_rays  # the field renders the normals of the first k
-        if self.config.predict_normals and 0 < k < rays:
-            # nerfacto averages these over every ray; only the first k have normals (the others' terms are 0).
-            for name in ("orientation_loss", "pred_normal_loss"):
-                if name in loss_dict:
-                    loss_dict[name] = loss_dict[name] * (rays / k)
+        for name in ("orientation_loss", "pred_normal_loss"):
+            if name not in loss_dict:
+                continue
+            if getattr(self.config, f"{name}_mult") == 0:
+                del loss_dict[name]  # off (NeRF-VO's loss): not even a zero-weighted term in the backward pass
+            elif 0 < k < rays:
+                # nerfacto averages these over every ray; only the first k have normals (the others' terms are 0).
+                loss_dict[name] = loss_dict[name] * (rays / k)
         if self.config.depth_loss_mult > 0 and "prior_depth" in batch and "directions_norm" in outputs:
             z = batch["prior_depth"].to(self.device)
             mask = batch["prior_depth_mask"].to(self.device) & (z > 0)

@@ -2,17 +2,21 @@
 
 from __future__ import annotations
 
+from unittest import mock
+
 import numpy as np
 import pytest
 import torch
 
 
-def _pipeline(data, run_dir, **parser):
+def _pipeline(data, run_dir, model=None, **parser):
     from nerfvo_method.method import build_method
     from nerfvo_method.profiles import apply_cpu_profile
 
     config = build_method().config
     apply_cpu_profile(config)
+    for key, value in (model or {}).items():
+        setattr(config.pipeline.model, key, value)
     for key, value in parser.items():
         setattr(config.pipeline.datamanager.dataparser, key, value)
     config.pipeline.datamanager.dataparser.data = data
@@ -148,7 +152,9 @@ def test_normals_of_the_first_rays_only_give_the_same_losses_over_those_rays(tin
     losses become their means over the first rays."""
     from nerfvo_method.losses import normal_consistency_loss
 
-    pipeline = _pipeline(tiny_sequence, tmp_path, pose_source="ground-truth", dense_prior="ground-truth")
+    nerfacto_normal_losses = {"orientation_loss_mult": 1e-4, "pred_normal_loss_mult": 1e-3}  # nerfacto's; off in ours
+    pipeline = _pipeline(tiny_sequence, tmp_path, nerfacto_normal_losses, pose_source="ground-truth",
+                         dense_prior="ground-truth")
     pipeline.train()
     model, k = pipeline.model, 64
     ray_bundle, batch = pipeline.datamanager.next_train(0)
@@ -202,3 +208,35 @@ def test_a_render_without_normals_skips_the_predicted_normal_mlp(tiny_sequence, 
     assert model.field.use_pred_normals  # restored
     for name, value in ours.items():
         assert torch.equal(value, nerfacto[name]), name
+
+
+@pytest.mark.parametrize("normal_loss_mult", [1e-5, 0.0])
+def test_training_computes_only_the_normals_that_a_loss_reads(tiny_sequence, tmp_path, normal_loss_mult):
+    """NeRF-VO's loss (rgb, depth, normal, proposal, distortion) has neither of nerfacto's normal losses: training
+    never runs the predicted-normal MLP, and without the normal loss it computes no density gradient either."""
+    from nerfvo_method.field import NerfVOField
+
+    pipeline = _pipeline(tiny_sequence, tmp_path, {"normal_loss_mult": normal_loss_mult},
+                         pose_source="ground-truth", dense_prior="ground-truth")
+    pipeline.train()
+    model = pipeline.model
+    calls = {"mlp": 0, "gradient": 0}
+    model.field.mlp_pred_normals.register_forward_hook(lambda *args: calls.__setitem__("mlp", calls["mlp"] + 1))
+    get_normals = NerfVOField.get_normals
+
+    def counted(field):
+        calls["gradient"] += 1
+        return get_normals(field)
+
+    ray_bundle, batch = pipeline.datamanager.next_train(0)
+    with mock.patch.object(NerfVOField, "get_normals", counted):
+        outputs = model(ray_bundle)
+        losses = model.get_loss_dict(outputs, batch, model.get_metrics_dict(outputs, batch))
+    assert calls["mlp"] == 0
+    assert "orientation_loss" not in losses and "pred_normal_loss" not in losses
+    assert ("normal_loss" in losses) == (normal_loss_mult > 0)
+    assert (calls["gradient"] > 0) == (normal_loss_mult > 0)
+    sum(losses.values()).backward()  # trains without them
+    if normal_loss_mult > 0:  # the predicted normals read by nerfacto are the density-gradient ones
+        k = model.field.normal_num_rays
+        assert torch.allclose(outputs["pred_normals"][:k], outputs["normals"][:k])
