@@ -41,6 +41,15 @@ class NerfVODataManagerConfig(VanillaDataManagerConfig):
     """Seed of the ray sampler."""
 
 
+@dataclass
+class KeyframeRayBatch:
+    """How many rays `next_train` draws from the store's keyframes. It stands where nerfstudio's datamanagers keep
+    their pixel sampler, because nerfstudio's point-cloud exporters (`ns-export poisson`, `pointcloud`) set the batch
+    size through `datamanager.train_pixel_sampler.num_rays_per_batch`."""
+
+    num_rays_per_batch: int
+
+
 class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
     """A `VanillaDataManager` (ns-export checks for that class) whose rays come from the `KeyframeStore`."""
 
@@ -62,6 +71,7 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
         self._nerf_rotation = torch.zeros((meta["capacity"], 3, 3))
         self._trainable = torch.zeros(meta["capacity"], dtype=torch.bool)
         self.train_ray_generator = RayGenerator(self.train_dataset.cameras.to(self.device))
+        self.train_pixel_sampler = KeyframeRayBatch(self.config.train_num_rays_per_batch)
         mode = meta["mode"]
         if mode == "replay":
             for keyframe in meta["keyframes"]:
@@ -184,7 +194,7 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
 
     def next_train(self, step: int) -> Tuple[RayBundle, Dict]:
         self.train_count += 1
-        return self._rays(self.config.train_num_rays_per_batch)
+        return self._rays(self.train_pixel_sampler.num_rays_per_batch)
 
     def eval_slots(self) -> torch.Tensor:
         """Every eval_every-th active keyframe (a SLAM sequence has no held-out views)."""

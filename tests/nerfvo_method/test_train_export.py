@@ -65,6 +65,20 @@ def test_export_writes_a_mesh(trained_run, tmp_path):
     assert len(mesh.vertices) > 0 and np.isfinite(mesh.vertices).all()
 
 
+def test_poisson_export_writes_a_mesh(trained_run, tmp_path):
+    """nerfstudio's point-cloud exporters size their ray batches through the datamanager's pixel sampler."""
+    run, _ = trained_run
+    result = run_command(
+        ["ns-export", "poisson", "--load-config", str(run / "config.yml"), "--output-dir", str(tmp_path),
+         "--num-points", "5000", "--num-rays-per-batch", "2048", "--remove-outliers", "False",
+         "--texture-method", "point_cloud"],
+        cwd=tmp_path,
+    )
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    mesh = trimesh.load(tmp_path / "poisson_mesh.ply", force="mesh")
+    assert len(mesh.vertices) > 0 and np.isfinite(mesh.vertices).all()
+
+
 def _train_expect_error(data, cwd):
     result = run_command(["ns-train", "nerfvo", "--data", str(data), "--max-num-iterations", "1",
                           "--vis", "tensorboard", "--output-dir", str(cwd)], cwd=cwd)
