@@ -44,7 +44,8 @@ class NerfVOModelConfig(NerfactoModelConfig):
     normals. Not in NeRF-VO's loss; at 0 the MLP is not run and `pred_normals` are the density-gradient normals."""
     normal_num_rays: Optional[int] = None
     """In training, the density-gradient normals (and the normal loss) of this many rays of each batch only, those
-    with a prior normal first (nerfacto's orientation and predicted-normal losses too, as means over those rays).
+    with a prior normal first (nerfacto's orientation and predicted-normal losses too, where on, as means over those
+    rays).
     0: every ray (the paper); None: the profile's (every ray on 'paper', 256 on 'cpu')."""
     cpu_hash_encoding: bool = True
     """On the CPU, run the hash grids (field and proposal networks) with the C++ kernels of `nerfvo_method/hashgrid`
