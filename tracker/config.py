@@ -61,6 +61,21 @@ class TrackerConfig:
     """Lucas-Kanade window side in pixels."""
     klt_levels: int = 3
     """Pyramid levels above the base image for Lucas-Kanade."""
+    klt_backward_levels: int = 0
+    """Pyramid levels above the base image for the forward-backward check, which starts at the patch centre itself.
+    Each OpenCV call builds its two pyramids anew, so 0 (the base image only) tracks about a quarter faster than 3;
+    ATE 0 against 3 (tracker seeds 0 / 1 / 2): seed-0 room 0.52 / 0.68 / 0.41 against 0.49 / 1.06 / 0.39 cm, seed 1
+    0.25 / 0.32 / 0.24 against 0.26 / 0.34 / 0.41, seed 2 0.32 / 0.34 / 0.35 against 0.43 / 0.35 / 0.29; 7-Scenes
+    (tracker seeds 0-6, with its high-pass prefilter) 2.79-3.23 against 2.72-3.50 cm; the KITTI snippet 4.67 / 7.03 /
+    6.98 against 3.97 / 3.62 / 7.76 cm."""
+    klt_highpass_sigma: Optional[float] = None
+    """> 0: Lucas-Kanade and patch selection see each frame minus its Gaussian blur of this many pixels (at the
+    working size), which removes slow brightness changes of a real camera (auto-exposure, vignetting); 0: the grey
+    frame; None: the dataset's convention (`FrameStream.tracking_highpass_sigma`: 16 for 7-Scenes, else 0). On the
+    7-Scenes frames (tracker seeds 0-6) 16 gave 2.72-3.50 cm against 3.06-7.29 (mean 3.04 against 4.47); on the
+    synthetic rooms, which have no such changes, it was worse (seed 0 0.74 / 1.35 / 0.66 cm against 0.49 / 1.06 /
+    0.39), as on the KITTI snippet at its 1226x370 (4.20 / 4.86 / 11.34 against 3.97 / 3.62 / 7.76); 8 lost the
+    seed-1 room (23-31 cm)."""
     forward_backward_px: float = 1.0
     """A correspondence whose forward-backward error exceeds this gets no weight."""
     pose_damping: float = 1.0

@@ -7,7 +7,7 @@ Both see all of a frame's new edges at once, grouped in pairs of frames, as DPVO
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, Sequence
+from typing import Optional, Protocol, Sequence
 
 import cv2
 import numpy as np
@@ -15,10 +15,18 @@ import numpy as np
 
 @dataclass
 class FrameImage:
-    """What an operator may keep per frame: here the grey image."""
+    """What an operator may keep per frame: here the grey image that Lucas-Kanade and patch selection see."""
 
     grey: np.ndarray
     """(H, W) uint8"""
+
+
+def high_pass(grey: np.ndarray, sigma: float) -> np.ndarray:
+    """(H, W) uint8 -> (H, W) uint8: the image minus its Gaussian blur of `sigma` pixels, around 128 (clipped). It
+    removes what varies slowly across the image and between frames of a real camera (auto-exposure, vignetting,
+    lighting) and keeps the texture that Lucas-Kanade matches."""
+    g = grey.astype(np.float32)
+    return np.clip(g - cv2.GaussianBlur(g, (0, 0), sigma) + 128.0, 0, 255).astype(np.uint8)
 
 
 class CorrespondenceOperator(Protocol):
@@ -52,15 +60,23 @@ class KLTOperator:
     the seed-0 benchmark room 34 % of all 518,000 starts lay over 16 px outside, and the share of them that came back
     inside with a passing forward-backward check rounded to 0.0000 (of the starts just outside the border, 4 in
     10,000)."""
-    def prepare(self, image_rgb: np.ndarray) -> FrameImage:
-        return FrameImage(grey=cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY))
+    backward_levels: int = 0
+    """Pyramid levels above the base image for the backward check, which starts at the patch centre itself. Each
+    OpenCV call builds both images' pyramids anew (0.49 of 0.91 ms for 96 points at 3 levels, 0.06 at none), so the
+    check at the base image alone makes tracking about a quarter faster (benchmark fps, README)."""
+    highpass_sigma: float = 0.0
+    """> 0: Lucas-Kanade and patch selection see `high_pass(grey, sigma)` instead of the grey image (see there)."""
 
-    def _lk(self, a: FrameImage, b: FrameImage, pts: np.ndarray, guess: np.ndarray):
+    def prepare(self, image_rgb: np.ndarray) -> FrameImage:
+        grey = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY)
+        return FrameImage(grey=high_pass(grey, self.highpass_sigma) if self.highpass_sigma > 0 else grey)
+
+    def _lk(self, a: FrameImage, b: FrameImage, pts: np.ndarray, guess: np.ndarray, levels: Optional[int] = None):
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03)
         out, status, err = cv2.calcOpticalFlowPyrLK(
             a.grey, b.grey, pts.astype(np.float32).reshape(-1, 1, 2),
             guess.astype(np.float32).reshape(-1, 1, 2).copy(),
-            winSize=(self.window, self.window), maxLevel=self.levels, criteria=criteria,
+            winSize=(self.window, self.window), maxLevel=self.levels if levels is None else levels, criteria=criteria,
             flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
         )
         return out.reshape(-1, 2).astype(np.float64), status.reshape(-1).astype(bool), err.reshape(-1)
@@ -80,7 +96,7 @@ class KLTOperator:
         backward, ok_back = np.full((m, 2), np.nan), np.zeros(m, bool)
         check = np.flatnonzero(forward_good)
         if len(check):
-            backward[check], ok_back[check], _ = self._lk(target, source, forward[check], uv[check])
+            backward[check], ok_back[check], _ = self._lk(target, source, forward[check], uv[check], self.backward_levels)
         return forward, forward_good, err, backward, ok_back
 
     def correct(self, sources, targets, uv_source, uv_reprojected):

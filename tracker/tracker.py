@@ -62,7 +62,9 @@ class Tracker:
         # coordinates are; working_size: the (width, height) frames are tracked at, None where it is the input's.
         self.intrinsics = self.input_intrinsics.clone()
         self.working_size: Optional[tuple[int, int]] = None
-        self.operator = operator or KLTOperator(config.klt_window, config.klt_levels, config.forward_backward_px)
+        self.operator = operator or KLTOperator(
+            config.klt_window, config.klt_levels, config.forward_backward_px,
+            backward_levels=config.klt_backward_levels, highpass_sigma=config.klt_highpass_sigma or 0.0)
         self.rng = np.random.default_rng(config.seed)
         B, M = config.removal_window + 1, config.patches_per_frame
         self.capacity = B

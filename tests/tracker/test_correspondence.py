@@ -28,7 +28,7 @@ def test_klt_finds_the_shift_and_skips_starts_far_outside(monkeypatch):
     guess[3] = [-op.outside_margin - 40.0, 60.0]  # a patch whose reprojection left the view
     calls = []
     lk = KLTOperator._lk
-    monkeypatch.setattr(KLTOperator, "_lk", lambda self, s, t, p, g: calls.append(len(p)) or lk(self, s, t, p, g))
+    monkeypatch.setattr(KLTOperator, "_lk", lambda self, s, t, p, g, *levels: calls.append(len(p)) or lk(self, s, t, p, g, *levels))
     delta, weight = (a[0] for a in op.correct([src], [dst], uv[None], guess[None]))
     np.testing.assert_allclose((guess + delta)[:3], uv[:3] + [3.0, -2.0], atol=0.1)
     assert (weight[:3] > 0.3).all()
@@ -55,3 +55,37 @@ def test_pairs_at_once_give_what_pairs_one_by_one_give():
     good = weight[..., 0] > 0
     assert good.mean() > 0.9
     np.testing.assert_allclose((guess + delta)[good], (uv + shift)[good], atol=0.1)
+
+
+def test_high_pass_prefilter_keeps_matches_exact_under_a_brightness_ramp():
+    """A real camera's brightness changes between frames (a gain that varies across the image, an offset) bias
+    Lucas-Kanade's matches; with the high-pass prefilter they stay on the shift."""
+    a, b = _textured_pair(shift=(3.0, -2.0))
+    gain = 0.75 + 0.5 * np.arange(320, dtype=np.float32)[None, :, None] / 320.0
+    b = np.clip(b.astype(np.float32) * gain + 10.0, 0, 255).astype(np.uint8)
+    uv = np.random.default_rng(1).uniform([30, 30], [290, 210], (1, 80, 2))
+    errors = {}
+    for sigma in (0.0, 16.0):
+        op = KLTOperator(highpass_sigma=sigma)
+        delta, weight = op.correct([op.prepare(a)], [op.prepare(b)], uv, uv)
+        good = weight[0, :, 0] > 0
+        assert good.mean() > 0.9
+        errors[sigma] = np.median(np.linalg.norm(delta[0] - [3.0, -2.0], axis=-1)[good])
+    assert errors[16.0] < 0.05 < 0.15 < errors[0.0]
+
+
+def test_the_backward_check_runs_at_the_set_pyramid_levels(monkeypatch):
+    """The forward track uses the full pyramid, the backward check (which starts at the patch centre) only
+    `backward_levels`: OpenCV builds both pyramids on every call, which is most of a call's time."""
+    levels = []
+    lk = cv2.calcOpticalFlowPyrLK
+    monkeypatch.setattr(cv2, "calcOpticalFlowPyrLK", lambda *a, **k: levels.append(k["maxLevel"]) or lk(*a, **k))
+    a, b = _textured_pair()
+    uv = np.array([[[100.0, 100.0], [160.0, 120.0]]])
+    for backward in (0, 2):
+        levels.clear()
+        op = KLTOperator(levels=3, backward_levels=backward)
+        delta, weight = op.correct([op.prepare(a)], [op.prepare(b)], uv, uv)
+        assert levels == [3, backward]
+        np.testing.assert_allclose(delta[0], [[3.0, -2.0]] * 2, atol=0.1)
+        assert (weight > 0.3).all()

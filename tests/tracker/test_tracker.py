@@ -185,3 +185,14 @@ def test_the_working_size_follows_the_dataset_unless_set(sequence):
     assert tracker_for(convention, TrackerConfig()).config.max_pixels == 80 * 60
     assert tracker_for(convention, TrackerConfig(max_pixels=0)).config.max_pixels == 0
     assert tracker_for(replace(sequence, tracking_pixels=None), TrackerConfig()).config.max_pixels == 0
+
+
+def test_the_high_pass_prefilter_follows_the_dataset_unless_set(sequence):
+    from dataclasses import replace
+
+    from tracker.run import tracker_for
+
+    convention = replace(sequence, tracking_highpass_sigma=16.0)
+    assert tracker_for(convention, TrackerConfig()).operator.highpass_sigma == 16.0
+    assert tracker_for(convention, TrackerConfig(klt_highpass_sigma=0.0)).operator.highpass_sigma == 0.0
+    assert tracker_for(replace(sequence, tracking_highpass_sigma=None), TrackerConfig()).operator.highpass_sigma == 0.0
