@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
-from typing import Dict
+from typing import Dict, Optional
 
 import torch
 from jaxtyping import Float
 from nerfstudio.cameras.rays import RaySamples
 from nerfstudio.field_components.field_heads import FieldHeadNames
+from nerfstudio.field_components.mlp import MLP
+from nerfstudio.fields.base_field import get_normalized_directions
 from nerfstudio.fields.nerfacto_field import NerfactoField
-from torch import Tensor
+from torch import Tensor, nn
 
+from nerfvo_method.fused_mlp import linear_relu
 from nerfvo_method.hashgrid.function import positions_gradient_only
 
 
@@ -33,7 +36,14 @@ class NerfVOField(NerfactoField):
     output only when it also asks for the density-gradient normals (`compute_normals`). Here the MLP runs only then,
     and only with `predicted_normals_trained` (set by the model: nerfacto's predicted-normal loss is on, which NeRF-VO's
     loss is not); otherwise the predicted normals are the density-gradient ones, detached. Measured on a finished
-    run's 320x240 views (CPU profile, no normals asked): the MLP was 0.26 s of a 1.5 s render."""
+    run's 320x240 views (CPU profile, no normals asked): the MLP was 0.26 s of a 1.5 s render.
+
+    A render (no autograd, not training) computes the colour head's first layer by parts (`_render_rgb`): nerfacto
+    concatenates, for every sample, the direction's spherical harmonics, the density embedding and the appearance
+    embedding (the same average for every sample of a render) and multiplies the whole by the layer's weights; the
+    direction's part is one per ray (the samples of a ray share its direction) and the appearance's one per render, so
+    only the density embedding's is per sample. The same colours to float rounding (`_render_rgb_reference` is
+    nerfacto's way)."""
 
     differentiable_normals: bool = False
     normal_num_rays: int = 0
@@ -72,6 +82,54 @@ class NerfVOField(NerfactoField):
         if built and normals and not self.predicted_normals_trained:
             outputs[FieldHeadNames.PRED_NORMALS] = outputs[FieldHeadNames.NORMALS].detach()
         return outputs
+
+    def get_outputs(self, ray_samples: RaySamples, density_embedding: Optional[Tensor] = None
+                    ) -> Dict[FieldHeadNames, Tensor]:
+        if not self._renders_rgb_by_parts(ray_samples):
+            return super().get_outputs(ray_samples, density_embedding)
+        return {FieldHeadNames.RGB: self._render_rgb(ray_samples, density_embedding)}
+
+    def _renders_rgb_by_parts(self, ray_samples: RaySamples) -> bool:
+        """Whether nerfacto's get_outputs would compute the colour alone, without autograd, from samples (R, S) whose
+        rays each share one direction, through a torch MLP of ReLU layers."""
+        head = self.mlp_head
+        return (not self.training and not torch.is_grad_enabled() and not self.use_pred_normals
+                and not self.use_semantics and len(ray_samples.shape) == 2 and isinstance(head, MLP)
+                and head.tcnn_encoding is None and not head._skip_connections and isinstance(head.activation, nn.ReLU)
+                and len(head.layers) >= 2)
+
+    def _appearance(self) -> Optional[Float[Tensor, "a"]]:
+        """The appearance embedding of a render, as nerfacto's get_outputs: the average, or zeros."""
+        if self.embedding_appearance is None:
+            return None
+        table = self.embedding_appearance.embedding.weight
+        return table.mean(dim=0) if self.use_average_appearance_embedding else table.new_zeros(table.shape[1])
+
+    def _render_rgb(self, ray_samples: RaySamples, density_embedding: Tensor) -> Float[Tensor, "r s 3"]:
+        rays, samples = ray_samples.shape
+        head = self.mlp_head
+        first = head.layers[0]
+        directions = get_normalized_directions(ray_samples.frustums.directions[:, 0])  # (R, 3): one per ray
+        d = self.direction_encoding(directions)  # (R, D)
+        D, G = d.shape[-1], self.geo_feat_dim
+        bias = first.bias
+        appearance = self._appearance()
+        if appearance is not None:
+            bias = bias + first.weight[:, D + G :] @ appearance  # (H,): one per render
+        per_ray = torch.nn.functional.linear(d, first.weight[:, :D], bias)  # (R, H)
+        geo = density_embedding.reshape(rays, samples, G)
+        x = torch.relu(torch.nn.functional.linear(geo, first.weight[:, D : D + G]) + per_ray[:, None])  # (R, S, H)
+        x = x.reshape(rays * samples, -1)
+        last = len(head.layers) - 1
+        for i, layer in enumerate(head.layers[1:], start=1):
+            x = linear_relu(x, layer.weight, layer.bias) if i < last else layer(x)
+        if head.out_activation is not None:
+            x = head.out_activation(x)
+        return x.reshape(rays, samples, -1).to(ray_samples.frustums.directions)
+
+    def _render_rgb_reference(self, ray_samples: RaySamples, density_embedding: Tensor) -> Float[Tensor, "r s 3"]:
+        """The slow reference: nerfacto's colour."""
+        return super().get_outputs(ray_samples, density_embedding)[FieldHeadNames.RGB]
 
     def get_normals(self) -> Float[Tensor, "*batch 3"]:
         # The gradient asked for is the positions' only: tell the C++ hash grid not to build the table's.

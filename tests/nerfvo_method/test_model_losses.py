@@ -7,6 +7,7 @@ from unittest import mock
 import numpy as np
 import pytest
 import torch
+from nerfstudio.field_components.field_heads import FieldHeadNames
 
 
 def _pipeline(data, run_dir, model=None, **parser):
@@ -206,8 +207,41 @@ def test_a_render_without_normals_skips_the_predicted_normal_mlp(tiny_sequence, 
         assert calls  # the hook sees the MLP when nerfacto's own forward runs it
     handle.remove()
     assert model.field.use_pred_normals  # restored
-    for name, value in ours.items():
-        assert torch.equal(value, nerfacto[name]), name
+    for name, value in ours.items():  # the colour to rounding: its head's first layer is computed by parts
+        if name == FieldHeadNames.RGB:
+            torch.testing.assert_close(value, nerfacto[name], rtol=0, atol=1e-6)
+        else:
+            assert torch.equal(value, nerfacto[name]), name
+
+
+@pytest.mark.parametrize("average_appearance", [True, False])
+def test_a_render_computes_the_colour_head_by_parts(tiny_sequence, tmp_path, average_appearance):
+    """Renders compute the colour head's first layer per ray (direction), per render (appearance) and per sample
+    (density embedding) instead of on nerfacto's concatenation per sample: the same colours to rounding, and
+    nerfacto's own code wherever autograd is on."""
+    pipeline = _pipeline(tiny_sequence, tmp_path, pose_source="ground-truth", dense_prior="none")
+    model = pipeline.model
+    field = model.field
+    field.use_average_appearance_embedding = average_appearance
+    with torch.no_grad():  # an appearance embedding that is not all alike, as after training
+        field.embedding_appearance.embedding.weight.normal_(0.0, 1.0)
+    pipeline.eval()
+    ray_bundle, _ = pipeline.datamanager.next_train(0)
+    with torch.no_grad():
+        ray_samples, _, _ = model.proposal_sampler(model.collider(ray_bundle), density_fns=model.density_fns)
+        _, embedding = field.get_density(ray_samples)
+        with mock.patch.object(field, "use_pred_normals", False):  # as a render without normals runs it
+            assert field._renders_rgb_by_parts(ray_samples)
+            ours = field.get_outputs(ray_samples, embedding)[FieldHeadNames.RGB]
+            reference = field._render_rgb_reference(ray_samples, embedding)
+    assert ours.shape == reference.shape == (*ray_samples.shape, 3)
+    torch.testing.assert_close(ours, reference, rtol=0, atol=1e-6)
+    assert (reference.std(dim=0) > 1e-3).any()  # colours that differ between rays: the comparison means something
+    with mock.patch.object(field, "use_pred_normals", False):
+        assert not field._renders_rgb_by_parts(ray_samples)  # autograd on: nerfacto's code
+        pipeline.train()
+        with torch.no_grad():
+            assert not field._renders_rgb_by_parts(ray_samples)  # training
 
 
 @pytest.mark.parametrize("normal_loss_mult", [1e-5, 0.0])
