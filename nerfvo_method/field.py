@@ -13,7 +13,7 @@ from nerfstudio.fields.base_field import get_normalized_directions
 from nerfstudio.fields.nerfacto_field import NerfactoField
 from torch import Tensor, nn
 
-from nerfvo_method.fused_mlp import linear_relu
+from nerfvo_method.fused_mlp import run_layers
 from nerfvo_method.hashgrid.function import positions_gradient_only
 
 
@@ -102,8 +102,9 @@ class NerfVOField(NerfactoField):
         """The appearance embedding of a render, as nerfacto's get_outputs: the average, or zeros."""
         if self.embedding_appearance is None:
             return None
-        table = self.embedding_appearance.embedding.weight
-        return table.mean(dim=0) if self.use_average_appearance_embedding else table.new_zeros(table.shape[1])
+        if self.use_average_appearance_embedding:
+            return self.embedding_appearance.mean(dim=0)
+        return torch.zeros(self.appearance_embedding_dim, device=self.embedding_appearance.embedding.weight.device)
 
     def _render_rgb(self, ray_samples: RaySamples, density_embedding: Tensor) -> Float[Tensor, "r s 3"]:
         rays, samples = ray_samples.shape
@@ -119,10 +120,7 @@ class NerfVOField(NerfactoField):
         per_ray = torch.nn.functional.linear(d, first.weight[:, :D], bias)  # (R, H)
         geo = density_embedding.reshape(rays, samples, G)
         x = torch.relu(torch.nn.functional.linear(geo, first.weight[:, D : D + G]) + per_ray[:, None])  # (R, S, H)
-        x = x.reshape(rays * samples, -1)
-        last = len(head.layers) - 1
-        for i, layer in enumerate(head.layers[1:], start=1):
-            x = linear_relu(x, layer.weight, layer.bias) if i < last else layer(x)
+        x = run_layers(head, x.reshape(rays * samples, -1), start=1)
         if head.out_activation is not None:
             x = head.out_activation(x)
         return x.reshape(rays, samples, -1).to(ray_samples.frustums.directions)

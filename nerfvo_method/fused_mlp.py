@@ -13,6 +13,7 @@ With autograd on (training) it is nerfstudio's code: a fused forward with a hand
 from __future__ import annotations
 
 import functools
+from typing import Optional
 
 import torch
 from jaxtyping import Float
@@ -68,10 +69,17 @@ class CPUMLP(MLP):
         return out.reshape(*batch, self.out_dim)
 
     def _layers(self, flat: Float[Tensor, "n in_dim"]) -> Float[Tensor, "n out_dim"]:
-        x = flat
-        last = len(self.layers) - 1
-        for i, layer in enumerate(self.layers):
-            if i in self._skip_connections:
-                x = torch.cat([flat, x], -1)
-            x = linear_relu(x, layer.weight, layer.bias) if i < last else layer(x)
-        return x
+        return run_layers(self, flat, skip_input=flat)
+
+
+def run_layers(mlp: MLP, x: Float[Tensor, "n i"], start: int = 0, skip_input: Optional[Tensor] = None
+               ) -> Float[Tensor, "n out_dim"]:
+    """`x`, the input of `mlp.layers[start]`, through that layer and the rest: each hidden layer by `linear_relu`, the
+    output layer as it is (no output activation); a skip connection concatenates `skip_input`, the MLP's input."""
+    last = len(mlp.layers) - 1
+    for i in range(start, len(mlp.layers)):
+        layer = mlp.layers[i]
+        if i in mlp._skip_connections:
+            x = torch.cat([skip_input, x], -1)
+        x = linear_relu(x, layer.weight, layer.bias) if i < last else layer(x)
+    return x
