@@ -86,6 +86,28 @@ def test_first_keyframe_is_the_gauge_of_the_pose_correction(tiny_sequence, tmp_p
     assert not np.allclose(refined[2], cameras[keyframes[2]], atol=1e-3)  # the others carry their corrections
 
 
+def test_the_pose_corrections_are_pulled_towards_the_tracker_pose(tiny_sequence, tmp_path):
+    """The training loss carries nerfstudio's pull of each correction towards zero (the tracker's pose); its gradient
+    shrinks every trainable correction and reaches neither the gauge nor a keyframe still in the tracker's window."""
+    pipeline = _pipeline(tiny_sequence, tmp_path, pose_source="ground-truth", dense_prior="none")
+    pipeline.train()
+    optimizer = pipeline.model.camera_optimizer
+    with torch.no_grad():
+        optimizer.pose_adjustment[1:].normal_(0, 0.1)
+    _, loss_dict, _ = pipeline.get_train_loss_dict(0)
+    trainable = torch.ones(len(optimizer.pose_adjustment), dtype=torch.bool)
+    trainable[2] = False  # as if keyframe 2 were still in the tracker's window
+    pipeline.model.set_trainable_cameras(trainable)
+    optimizer.pose_adjustment.grad = None
+    loss_dict["camera_opt_regularizer"].backward()
+    grad, correction = optimizer.pose_adjustment.grad, optimizer.pose_adjustment.detach()
+    assert torch.all(grad[0] == 0) and torch.all(grad[2] == 0)
+    moved = [1] + list(range(3, len(grad)))
+    # a gradient step shortens the translation and the rotation part of every other correction
+    assert torch.all((grad[moved, :3] * correction[moved, :3]).sum(-1) > 0)
+    assert torch.all((grad[moved, 3:] * correction[moved, 3:]).sum(-1) > 0)
+
+
 def test_normal_loss_trains_the_density_through_its_gradient(tiny_sequence, tmp_path):
     """nerfstudio's normals carry no graph; ours do in training, so the normal loss reaches the hash grid and the
     density MLP through the density gradient, not only through the rendering weights."""
