@@ -5,7 +5,7 @@ the refined ones (`trajectory_refined.txt`) against the ground truth.
 
     .venv/bin/python benchmarks/pose_refinement.py [--sequences synthetic-seed0 ...] [--sigma-m 0.01]
         [--sigma-deg 0.2] [--every 12] [--runs 1] [--iterations 1000] [--out outputs/pose_refinement]
-        [any further ns-train arguments, e.g. --pipeline.model.camera-optimizer.trans-l2-penalty 0.01]
+        [any further ns-train arguments, e.g. --pipeline.model.camera-optimizer.trans-l2-penalty 0 (no pull)]
 
 Further arguments go to every `ns-train` call (and into the run names' hash, so that runs with different settings
 do not share a folder).

@@ -102,7 +102,8 @@ def test_the_pose_corrections_are_pulled_towards_the_tracker_pose(tiny_sequence,
     loss_dict["camera_opt_regularizer"].backward()
     grad, correction = optimizer.pose_adjustment.grad, optimizer.pose_adjustment.detach()
     assert torch.all(grad[0] == 0) and torch.all(grad[2] == 0)
-    moved = [1] + list(range(3, len(grad)))
+    moved = trainable.clone()
+    moved[0] = False  # the gauge
     # a gradient step shortens the translation and the rotation part of every other correction
     assert torch.all((grad[moved, :3] * correction[moved, :3]).sum(-1) > 0)
     assert torch.all((grad[moved, 3:] * correction[moved, 3:]).sum(-1) > 0)
