@@ -7,6 +7,7 @@ from typing import Dict, Optional
 import torch
 from jaxtyping import Float
 from nerfstudio.cameras.rays import RaySamples
+from nerfstudio.field_components.embedding import Embedding
 from nerfstudio.field_components.field_heads import FieldHeadNames
 from nerfstudio.field_components.mlp import MLP
 from nerfstudio.fields.base_field import get_normalized_directions
@@ -15,6 +16,24 @@ from torch import Tensor, nn
 
 from nerfvo_method.fused_mlp import run_layers
 from nerfvo_method.hashgrid.function import positions_gradient_only
+
+
+class SlotEmbedding(Embedding):
+    """nerfstudio's appearance embedding, one row per keyframe slot, whose mean (the appearance of a render: nerfacto's
+    `use_average_appearance_embedding`) is over the first `filled` rows, the slots that keyframes have filled (all
+    rows while `filled` is 0, nerfacto's mean). The store has a slot for every frame of the sequence and keyframes
+    fill a tenth of them or fewer; the others keep their random initial rows, which made up most of nerfacto's mean
+    (274 of the 300 rows on a 26-keyframe room). `filled` is in the checkpoint, so a replayed run renders with it."""
+
+    def __init__(self, in_dim: int, out_dim: int) -> None:
+        super().__init__(in_dim, out_dim)
+        self.register_buffer("filled", torch.zeros((), dtype=torch.long))
+
+    def mean(self, dim=0):
+        filled = int(self.filled)
+        if dim != 0 or not 0 < filled <= self.in_dim:
+            return super().mean(dim)
+        return self.embedding.weight[:filled].mean(dim=0)
 
 
 class NerfVOField(NerfactoField):
@@ -49,6 +68,15 @@ class NerfVOField(NerfactoField):
     normal_num_rays: int = 0
     density_normals_trained: bool = True
     predicted_normals_trained: bool = True
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        if self.embedding_appearance is not None:  # the same rows (and random stream) as nerfacto's, a slot mean
+            slots = self.embedding_appearance
+            with torch.random.fork_rng(devices=[]):
+                self.embedding_appearance = SlotEmbedding(slots.in_dim, slots.out_dim)
+            with torch.no_grad():
+                self.embedding_appearance.embedding.weight.copy_(slots.embedding.weight)
 
     def forward(self, ray_samples: RaySamples, compute_normals: bool = False) -> Dict[FieldHeadNames, Tensor]:
         # ray_samples: (R, S)
@@ -99,7 +127,8 @@ class NerfVOField(NerfactoField):
                 and len(head.layers) >= 2)
 
     def _appearance(self) -> Optional[Float[Tensor, "a"]]:
-        """The appearance embedding of a render, as nerfacto's get_outputs: the average, or zeros."""
+        """The appearance embedding of a render, as nerfacto's get_outputs: the average (of the filled slots), or
+        zeros."""
         if self.embedding_appearance is None:
             return None
         if self.use_average_appearance_embedding:

@@ -115,6 +115,11 @@ class NerfVOModel(NerfactoModel):
         self.trainable_cameras.copy_(trainable.to(self.trainable_cameras.device))
         self.trainable_cameras[0] = False
 
+    def set_filled_slots(self, count: int) -> None:
+        """The keyframe slots filled so far: a render's average appearance is theirs (`SlotEmbedding`)."""
+        if self.field.embedding_appearance is not None:
+            self.field.embedding_appearance.filled.fill_(count)
+
     def get_outputs(self, ray_bundle: RayBundle):
         outputs = super().get_outputs(ray_bundle)
         if "normals" in outputs:

@@ -52,6 +52,7 @@ class NerfVOPipeline(VanillaPipeline):
     def get_train_loss_dict(self, step: int):
         # The tracker's window moves on between iterations: only keyframes that left it are refined.
         self.model.set_trainable_cameras(self.datamanager.trainable_cameras())
+        self.model.set_filled_slots(self.datamanager.store.count)
         outputs, loss_dict, metrics_dict = super().get_train_loss_dict(step)
         self.last_loss = float(sum(loss.detach() for loss in loss_dict.values()))
         return outputs, loss_dict, metrics_dict

@@ -246,8 +246,9 @@ def test_a_render_computes_the_colour_head_by_parts(tiny_sequence, tmp_path, ave
     model = pipeline.model
     field = model.field
     field.use_average_appearance_embedding = average_appearance
-    with torch.no_grad():  # an appearance embedding that is not all alike, as after training
-        field.embedding_appearance.embedding.weight.normal_(0.0, 1.0)
+    with torch.no_grad():  # an appearance embedding that is not all alike, and a colour head that is not about
+        field.embedding_appearance.embedding.weight.normal_(0.0, 1.0)  # constant (at its start it is, to 1e-3,
+        field.mlp_head.layers[0].weight.normal_(0.0, 0.5)  # which left the check below to chance), as after training
     pipeline.eval()
     ray_bundle, _ = pipeline.datamanager.next_train(0)
     with torch.no_grad():
@@ -297,3 +298,30 @@ def test_training_computes_only_the_normals_that_a_loss_reads(tiny_sequence, tmp
     if normal_loss_mult > 0:  # the predicted normals read by nerfacto are the density-gradient ones
         k = model.field.normal_num_rays
         assert torch.allclose(outputs["pred_normals"][:k], outputs["normals"][:k])
+
+
+def test_a_render_averages_the_appearance_of_the_filled_slots_only(tiny_sequence, tmp_path):
+    """The store has a slot for every frame and keyframes fill some of them: a render's appearance embedding (the
+    average, nerfacto's default) is the mean of the filled slots' rows, not of every row (the unfilled keep their
+    random start); each training step sets the count from the store, and a pipeline that loads the checkpoint
+    renders with the same. (Here every frame is a keyframe; the streaming test checks the count with fewer.)"""
+    pipeline = _pipeline(tiny_sequence, tmp_path / "run", pose_source="ground-truth", dense_prior="none")
+    field = pipeline.model.field
+    rows = field.embedding_appearance.embedding.weight
+    with torch.no_grad():
+        torch.testing.assert_close(field._appearance(), rows.mean(dim=0))  # before any step: nerfacto's mean
+    pipeline.train()
+    pipeline.get_train_loss_dict(0)
+    assert int(field.embedding_appearance.filled) == pipeline.datamanager.store.count == len(rows)
+    filled = len(rows) // 2
+    pipeline.model.set_filled_slots(filled)
+    pipeline.eval()
+    with torch.no_grad():
+        expected = rows[:filled].mean(dim=0)
+        assert not torch.allclose(expected, rows.mean(dim=0), atol=1e-3)
+        torch.testing.assert_close(field._appearance(), expected)
+        torch.testing.assert_close(field.embedding_appearance.mean(dim=0), expected)  # nerfacto's own render path
+    loaded = _pipeline(tiny_sequence, tmp_path / "loaded", pose_source="ground-truth", dense_prior="none")
+    loaded.load_pipeline(pipeline.state_dict(), step=1)
+    with torch.no_grad():
+        torch.testing.assert_close(loaded.model.field._appearance(), expected)

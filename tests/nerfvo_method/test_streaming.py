@@ -61,6 +61,8 @@ def test_training_runs_while_keyframes_stream_in(sequence40, tmp_path):
     datamanager.finish(60)
     assert frontend.done.is_set() and frontend.error is None
     assert counts[-1] == datamanager.store.count
+    # a render's average appearance is over the filled slots (fewer than the store's, one per frame)
+    assert int(pipeline.model.field.embedding_appearance.filled) == counts[-1] < datamanager.store.capacity
     assert min(counts) < counts[-1]  # keyframes arrived while training went on
     assert frozen_seen  # keyframes in the tracker's window were held at its poses meanwhile
     # once the stream ended, every keyframe but the gauge is refined
