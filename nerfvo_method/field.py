@@ -72,11 +72,11 @@ class NerfVOField(NerfactoField):
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         if self.embedding_appearance is not None:  # the same rows (and random stream) as nerfacto's, a slot mean
-            slots = self.embedding_appearance
+            nerfacto_rows = self.embedding_appearance
             with torch.random.fork_rng(devices=[]):
-                self.embedding_appearance = SlotEmbedding(slots.in_dim, slots.out_dim)
+                self.embedding_appearance = SlotEmbedding(nerfacto_rows.in_dim, nerfacto_rows.out_dim)
             with torch.no_grad():
-                self.embedding_appearance.embedding.weight.copy_(slots.embedding.weight)
+                self.embedding_appearance.embedding.weight.copy_(nerfacto_rows.embedding.weight)
 
     def forward(self, ray_samples: RaySamples, compute_normals: bool = False) -> Dict[FieldHeadNames, Tensor]:
         # ray_samples: (R, S)

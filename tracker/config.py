@@ -29,12 +29,13 @@ class TrackerConfig:
     0 turns it off."""
     patch_lifetime: int = 18
     """Patches of the last r frames connect to each new frame (r; DPVO 13, NeRF-VO 15). Lucas-Kanade is not run for
-    patches outside the new frame's view, so older frames cost only while they still see it, and their edges hold the
-    scale over longer baselines. 18 against 13 (tracker seeds 0-6 on the 7-Scenes frames): 2.75 / 2.39 / 2.61 / 2.37
-    / 2.27 / 2.68 / 2.49 cm against 3.04 / 3.07 / 3.15 / 3.20 / 2.79 / 3.16 / 3.23 (mean 2.51 against 3.09), at the
-    same fps; the synthetic rooms the same to the bit (their old keyframes have left the view); the KITTI snippet
-    4.72 / 7.22 / 9.19 against 4.67 / 7.03 / 6.98 cm (seeds 0-2). 15 / 16 / 20 gave 7-Scenes means of 2.77 / 2.64 /
-    2.54 cm (seeds 0-2), 21 the same as 18 (2.49, seeds 0-6)."""
+    patches whose start lies outside the new frame (`KLTOperator.outside_margin`), so older frames cost little once
+    they no longer see it, and while they do their edges hold the scale over longer baselines. 18 against 13 (tracker
+    seeds 0-6 on the 7-Scenes frames): 2.75 / 2.39 / 2.61 / 2.37 / 2.27 / 2.68 / 2.49 cm against 3.04 / 3.07 / 3.15 /
+    3.20 / 2.79 / 3.16 / 3.23 (mean 2.51 against 3.09), at up to 7 % fewer frames per second (alternated runs); the
+    synthetic rooms the same to the bit (their old keyframes have left the view); the KITTI snippet 4.72 / 7.22 / 9.19
+    against 4.67 / 7.03 / 6.98 cm (seeds 0-2). 15 / 16 / 20 gave 7-Scenes means of 2.77 / 2.64 / 2.54 cm (seeds 0-2),
+    21 the same as 18 (2.49, seeds 0-6)."""
     removal_window: int = 22
     """Frames (keyframes) kept in the patch graph; older ones leave it with their final pose."""
     optimization_window: int = 10
