@@ -32,7 +32,8 @@ def build_method() -> MethodSpecification:
                 # translation, 1e-3 on rotation), i.e. towards the tracker's estimate: the map's photometric pose
                 # signal is noisy (a random walk of a few millimetres, and a slow bend along the trajectory that the
                 # map cannot see) and the tracker's is not, so the pull fuses the two. Streamed rooms, 4000 iterations,
-                # refined / tracking ATE 0.91 / 0.82 / 0.86 with it, 1.05 (seed 1) without (README, pose refinement).
+                # refined / tracking ATE 0.91 / 0.82 / 0.86 with it (one run each; two more of seed 1: 0.95, 0.93),
+                # 1.05 (seed 1) without (README, pose refinement).
                 # Against a large error (`benchmarks/pose_refinement.py`: 1 cm and 0.2 degrees per axis) it corrects
                 # less (0.94 / 0.89 / 0.96 of the ATE left after 1000 iterations, 0.79 / 0.65 / 0.81 without).
                 camera_optimizer=CameraOptimizerConfig(mode="SE3", trans_l2_penalty=1e-2, rot_l2_penalty=1e-3),
