@@ -52,9 +52,11 @@ def build_method() -> MethodSpecification:
                 # NeRF-VO's 1e-4 decaying to 1e-5, after a warm-up over the first 1000 iterations: Adam moves every
                 # free pose by about its learning rate per step whatever the gradient's size, and before the map has
                 # formed the photometric gradient points nowhere useful, so the poses wandered off early and the pull
-                # brought them back only slowly (seed-0 room, 2000 iterations from a finished run's keyframes:
-                # refined 0.554 cm without the warm-up, 0.500 with 500 iterations of it, 0.478 with 1000; tracking
-                # 0.516; README, pose refinement).
+                # brought them back only slowly. Measured in replay (`benchmarks/replay_refinement.py`, 2000
+                # iterations on a finished run's keyframes, deterministic): seed-0 room refined 0.554 cm without the
+                # warm-up, 0.500 with 500 iterations of it, 0.478 with 1000 (tracking 0.516); seed 2 0.339 -> 0.313
+                # (0.325). Streamed, 8192 iterations, one run each: refined / tracking 0.89 / 0.82 / 0.96 against
+                # 0.95 / 0.87 / 0.91 before (README, pose refinement).
                 "optimizer": AdamOptimizerConfig(lr=1e-4, eps=1e-15),
                 "scheduler": ExponentialDecaySchedulerConfig(lr_final=1e-5, max_steps=8192, warmup_steps=1000),
             },

@@ -1,0 +1,106 @@
+"""The joint pose optimisation on a finished run's own keyframes, deterministically: a streamed run's keyframe files
+(images, priors, the tracker's final poses) are copied into a fresh folder, `ns-train nerfvo` trains on them in
+replay (every keyframe present and out of the tracker's window from the first iteration), and the ATE (Sim(3)) of
+its `trajectory_refined.txt` is printed beside that of the run's `trajectory_tracking.txt`, over every frame and
+over the keyframes.
+
+A streamed run's refined trajectory varies from run to run (keyframes reach the mapper at different iterations);
+this one does not (the same figures to the bit when repeated), so mapper settings can be told apart on it. It
+measures the mapper from the tracker's actual errors but not the streaming schedule.
+
+    .venv/bin/python benchmarks/replay_refinement.py RUN_DIR [RUN_DIR ...] [--iterations 2000] [--seed 42]
+        [--out outputs/replay_refinement] [any further ns-train arguments]
+
+RUN_DIR is a finished run's folder (beside its config.yml), e.g. `outputs/bench16/runs/<name>/nerfvo/run`; its
+sequence is read from its config.yml. Further arguments go to every `ns-train` call (and into the output folder's
+name).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.nerfvo_benchmark import PARSER, REPO, train_command  # noqa: E402
+
+FILES = ("keyframes", "keyframes.txt", "scene_transform.json", "trajectory_tracking.txt", "runtime_tracking.json")
+
+
+def sequence_of(run_dir: Path) -> Path:
+    """The sequence folder a run was trained on, from its config.yml."""
+    config = yaml.load((run_dir / "config.yml").read_text(), Loader=yaml.Loader)
+    return Path(config.pipeline.datamanager.dataparser.data)
+
+
+def ate_cm(timestamps: np.ndarray, world_from_cam: np.ndarray, stream) -> float:
+    from nerfvo_method.eval.alignment import ate
+
+    rows = np.searchsorted(stream.timestamps, timestamps)
+    return 100 * ate(world_from_cam, stream.gt_poses()[rows]).rmse
+
+
+def run_one(run_dir: Path, args, extra: list[str]) -> dict:
+    from dataparsers.detect import open_stream
+    from nerfvo_method.keyframe_files import read_pose_table
+    from tracker.trajectory_io import read_tum
+
+    for name in FILES:
+        if not (run_dir / name).exists():
+            raise SystemExit(f"{run_dir / name}: missing (RUN_DIR must be a finished nerfvo run's folder)")
+    data = sequence_of(run_dir)
+    tag = hashlib.sha1(" ".join([str(run_dir.resolve()), str(args.iterations), str(args.seed), *extra])
+                       .encode()).hexdigest()[:8]
+    work = args.out / f"{data.name}-{tag}"
+    source = work / "keyframes_in"
+    replay = work / "runs" / "replay" / "nerfvo" / "run"
+    if not (replay / "trajectory_refined.txt").is_file():
+        shutil.rmtree(work, ignore_errors=True)
+        source.mkdir(parents=True)
+        for name in FILES:
+            (shutil.copytree if (run_dir / name).is_dir() else shutil.copy2)(run_dir / name, source / name)
+        train = train_command(data, "replay", work / "runs", args.iterations, args.seed,
+                              [PARSER + "run-dir", str(source), *extra])
+        result = subprocess.run(train, capture_output=True, text=True)
+        if result.returncode != 0:
+            raise SystemExit(f"{run_dir}: ns-train failed:\n{result.stderr[-2000:]}")
+    stream = open_stream(data)
+    t_track, tracking = read_tum(run_dir / "trajectory_tracking.txt")
+    t_refined, refined = read_tum(replay / "trajectory_refined.txt")
+    keyframes, _, _ = read_pose_table(run_dir / "keyframes.txt")
+    is_key = np.isin(np.searchsorted(stream.timestamps, t_track), keyframes)
+    return {"sequence": data.name, "keyframes": int(is_key.sum()),
+            "tracking": ate_cm(t_track, tracking, stream), "refined": ate_cm(t_refined, refined, stream),
+            "tracking_kf": ate_cm(t_track[is_key], tracking[is_key], stream),
+            "refined_kf": ate_cm(t_refined[is_key], refined[is_key], stream)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("runs", nargs="+", type=Path)
+    parser.add_argument("--iterations", type=int, default=2000)
+    parser.add_argument("--seed", type=int, default=42, help="training seed (--machine.seed)")
+    parser.add_argument("--out", type=Path, default=REPO / "outputs" / "replay_refinement")
+    args, extra = parser.parse_known_args()
+    rows = ["| sequence | keyframes | ATE tracking (cm) | ATE refined (cm) | ratio | keyframes: tracking | refined |",
+            "| --- | --- | --- | --- | --- | --- | --- |"]
+    for run_dir in args.runs:
+        r = run_one(run_dir, args, extra)
+        rows.append(f"| {r['sequence']} | {r['keyframes']} | {r['tracking']:.3f} | {r['refined']:.3f} | "
+                    f"{r['refined'] / r['tracking']:.3f} | {r['tracking_kf']:.3f} | {r['refined_kf']:.3f} |")
+        print(rows[-1], flush=True)
+    print(f"\n{args.iterations} mapping iterations in replay, seed {args.seed}"
+          + (f"; ns-train {' '.join(extra)}" if extra else "") + "\n")
+    print("\n".join(rows))
+
+
+if __name__ == "__main__":
+    main()
