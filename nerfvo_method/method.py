@@ -54,10 +54,10 @@ def build_method() -> MethodSpecification:
                 # formed the photometric gradient points nowhere useful, so the poses wandered off early and the pull
                 # brought them back only slowly. Measured in replay (`benchmarks/replay_refinement.py`, 2000
                 # iterations on a finished run's keyframes, deterministic): seed-0 room refined 0.554 cm without the
-                # warm-up, 0.500 with 500 iterations of it, 0.478 with 1000 (tracking 0.516; those three with a
-                # pre-warm-up rate of 1e-9, and 0.489 with nerfstudio's 1e-8, the default: a tiny change moves a
-                # replay by about 0.01 cm); seed 2 0.339 -> 0.313 (0.325). Streamed, 8192 iterations, one run each: refined / tracking 0.89 / 0.82 / 0.96 against
-                # 0.95 / 0.87 / 0.91 before (README, pose refinement).
+                # warm-up, 0.500 with 500 iterations of it, 0.478 with 1000 (tracking 0.516; those two warm-ups from
+                # a pre-warm-up rate of 1e-9; 0.489 with nerfstudio's 1e-8, the default: a tiny change moves a replay
+                # by about 0.01 cm); seed 2 0.339 -> 0.313 (0.325). Streamed, 8192 iterations, one run each: refined /
+                # tracking 0.89 / 0.82 / 0.96 against 0.95 / 0.87 / 0.91 before (README, pose refinement).
                 "optimizer": AdamOptimizerConfig(lr=1e-4, eps=1e-15),
                 "scheduler": ExponentialDecaySchedulerConfig(lr_final=1e-5, max_steps=8192, warmup_steps=1000),
             },
