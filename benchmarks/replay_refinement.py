@@ -41,15 +41,9 @@ def sequence_of(run_dir: Path) -> Path:
     return Path(config.pipeline.datamanager.dataparser.data)
 
 
-def ate_cm(timestamps: np.ndarray, world_from_cam: np.ndarray, stream) -> float:
-    from nerfvo_method.eval.alignment import ate
-
-    rows = np.searchsorted(stream.timestamps, timestamps)
-    return 100 * ate(world_from_cam, stream.gt_poses()[rows]).rmse
-
-
 def run_one(run_dir: Path, args, extra: list[str]) -> dict:
     from dataparsers.detect import open_stream
+    from nerfvo_method.eval.run import trajectory_scores
     from nerfvo_method.keyframe_files import read_pose_table
     from tracker.trajectory_io import read_tum
 
@@ -76,11 +70,14 @@ def run_one(run_dir: Path, args, extra: list[str]) -> dict:
     t_track, tracking = read_tum(run_dir / "trajectory_tracking.txt")
     t_refined, refined = read_tum(replay / "trajectory_refined.txt")
     keyframes, _, _ = read_pose_table(run_dir / "keyframes.txt")
-    is_key = np.isin(np.searchsorted(stream.timestamps, t_track), keyframes)
-    return {"sequence": data.name, "keyframes": int(is_key.sum()),
-            "tracking": ate_cm(t_track, tracking, stream), "refined": ate_cm(t_refined, refined, stream),
-            "tracking_kf": ate_cm(t_track[is_key], tracking[is_key], stream),
-            "refined_kf": ate_cm(t_refined[is_key], refined[is_key], stream)}
+    if not np.array_equal(t_track, t_refined):
+        raise SystemExit(f"{replay / 'trajectory_refined.txt'}: other frames than "
+                         f"{run_dir / 'trajectory_tracking.txt'}")
+    frames = np.searchsorted(stream.timestamps, t_track)
+    rows = np.flatnonzero(np.isin(frames, keyframes))
+    scores = trajectory_scores(stream.gt_poses()[frames], tracking, refined, rows, refined[rows])
+    return {"sequence": data.name, "keyframes": len(rows),
+            **{name: 100 * score.rmse for name, score in scores.items()}}
 
 
 def main() -> None:
@@ -94,8 +91,9 @@ def main() -> None:
             "| --- | --- | --- | --- | --- | --- | --- |"]
     for run_dir in args.runs:
         r = run_one(run_dir, args, extra)
-        rows.append(f"| {r['sequence']} | {r['keyframes']} | {r['tracking']:.3f} | {r['refined']:.3f} | "
-                    f"{r['refined'] / r['tracking']:.3f} | {r['tracking_kf']:.3f} | {r['refined_kf']:.3f} |")
+        rows.append(f"| {r['sequence']} | {r['keyframes']} | {r['tracking_all']:.3f} | {r['refined_all']:.3f} | "
+                    f"{r['refined_all'] / r['tracking_all']:.3f} | {r['tracking_keyframes']:.3f} | "
+                    f"{r['refined_keyframes']:.3f} |")
         print(rows[-1], flush=True)
     print(f"\n{args.iterations} mapping iterations in replay, seed {args.seed}"
           + (f"; ns-train {' '.join(extra)}" if extra else "") + "\n")

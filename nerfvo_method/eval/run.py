@@ -57,6 +57,16 @@ def _z_from_distance(distance: np.ndarray, intrinsics: np.ndarray) -> np.ndarray
     return distance / np.linalg.norm(backproject(np.ones_like(distance), intrinsics), axis=-1)
 
 
+def trajectory_scores(gt: np.ndarray, tracked: np.ndarray, refined: np.ndarray, keyframes: np.ndarray,
+                      refined_keyframes: np.ndarray) -> dict[str, ATE]:
+    """The ATE of the tracking and the refined trajectory, over every frame and over the keyframes: gt, tracked,
+    refined (N, 4, 4) camera-to-world of the same N frames, keyframes (K,) their rows, refined_keyframes (K, 4, 4)."""
+    return {
+        "tracking_all": ate(tracked, gt), "tracking_keyframes": ate(tracked[keyframes], gt[keyframes]),
+        "refined_all": ate(refined, gt), "refined_keyframes": ate(refined_keyframes, gt[keyframes]),
+    }
+
+
 def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None,
              options: Optional[EvalOptions] = None, console=None) -> dict:
     from nerfstudio.utils.eval_utils import eval_setup
@@ -88,10 +98,7 @@ def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None
     _, refined = pipeline.refined_every_frame(refined_keyframes)
 
     # ---- trajectory -----------------------------------------------------------------------------------------
-    scores: dict[str, ATE] = {
-        "tracking_all": ate(tracked, gt), "tracking_keyframes": ate(tracked[keyframes], gt[keyframes]),
-        "refined_all": ate(refined, gt), "refined_keyframes": ate(refined_keyframes, gt[keyframes]),
-    }
+    scores = trajectory_scores(gt, tracked, refined, keyframes, refined_keyframes)
     metrics: dict = {"run": str(run_dir), "step": int(step), "frames": len(stream), "keyframes": len(keyframes),
                      "ate": {k: v.as_dict() for k, v in scores.items()}}
     say(f"nerfvo-eval: ATE RMSE tracking {scores['tracking_all'].rmse:.4f}, refined {scores['refined_all'].rmse:.4f}"
