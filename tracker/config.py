@@ -35,7 +35,7 @@ class TrackerConfig:
     3.20 / 2.79 / 3.16 / 3.23 (mean 2.51 against 3.09), at up to 7 % fewer frames per second (alternated runs); the
     synthetic rooms the same to the bit (their old keyframes have left the view); the KITTI snippet 4.72 / 7.22 / 9.19
     against 4.67 / 7.03 / 6.98 cm (seeds 0-2). 15 / 16 / 20 gave 7-Scenes means of 2.77 / 2.64 / 2.54 cm (seeds 0-2),
-    21 the same as 18 (2.49, seeds 0-6)."""
+    21 2.49 against 18's 2.51 (seeds 0-6)."""
     removal_window: int = 22
     """Frames (keyframes) kept in the patch graph; older ones leave it with their final pose."""
     optimization_window: int = 10
