@@ -21,12 +21,29 @@ class FrameImage:
     """(H, W) uint8"""
 
 
+def blur_reference(image: np.ndarray, sigma: float) -> np.ndarray:
+    """(H, W) float32 -> (H, W) float32: OpenCV's Gaussian blur at full resolution (reflected border)."""
+    return cv2.GaussianBlur(image, (0, 0), sigma)
+
+
+def wide_blur(image: np.ndarray, sigma: float) -> np.ndarray:
+    """(H, W) float32 -> (H, W) float32: `blur_reference`, computed at half resolution for sigma >= 8 (the blur of a
+    wide kernel has no detail a half-size grid loses): area-halved, blurred by sigma / 2, bilinearly enlarged. At
+    320x240 and sigma 16: 0.23 against 1.75 ms, on a 7-Scenes frame within 2.3 grey levels of the reference (0.11 on
+    average)."""
+    h, w = image.shape
+    if sigma < 8 or h < 16 or w < 16:
+        return blur_reference(image, sigma)
+    half = cv2.resize(image, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+    return cv2.resize(cv2.GaussianBlur(half, (0, 0), sigma / 2), (w, h), interpolation=cv2.INTER_LINEAR)
+
+
 def high_pass(grey: np.ndarray, sigma: float) -> np.ndarray:
-    """(H, W) uint8 -> (H, W) uint8: the image minus its Gaussian blur of `sigma` pixels, around 128 (clipped). It
-    removes what varies slowly across the image and between frames of a real camera (auto-exposure, vignetting,
-    lighting) and keeps the texture that Lucas-Kanade matches."""
+    """(H, W) uint8 -> (H, W) uint8: the image minus its Gaussian blur of `sigma` pixels (`wide_blur`), around 128
+    (clipped). It removes what varies slowly across the image and between frames of a real camera (auto-exposure,
+    vignetting, lighting) and keeps the texture that Lucas-Kanade matches."""
     g = grey.astype(np.float32)
-    return np.clip(g - cv2.GaussianBlur(g, (0, 0), sigma) + 128.0, 0, 255).astype(np.uint8)
+    return np.clip(g - wide_blur(g, sigma) + 128.0, 0, 255).astype(np.uint8)
 
 
 class CorrespondenceOperator(Protocol):

@@ -3,7 +3,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from tracker.correspondence import KLTOperator
+from tracker.correspondence import KLTOperator, blur_reference, wide_blur
 
 
 def _textured_pair(shift=(3.0, -2.0), seed=0):
@@ -55,6 +55,20 @@ def test_pairs_at_once_give_what_pairs_one_by_one_give():
     good = weight[..., 0] > 0
     assert good.mean() > 0.9
     np.testing.assert_allclose((guess + delta)[good], (uv + shift)[good], atol=0.1)
+
+
+def test_the_wide_blur_matches_the_full_resolution_blur():
+    """The prefilter's blur computed at half resolution stays within a few grey levels of OpenCV's at full
+    resolution, on a textured image with a brightness ramp and at the border too; small sigmas are the reference."""
+    a, _ = _textured_pair(shift=(0.0, 0.0))
+    grey = cv2.cvtColor(a, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    grey = grey * (0.6 + 0.8 * np.linspace(0, 1, grey.shape[1], dtype=np.float32)[None])
+    for sigma in (8.0, 16.0, 24.0):
+        fast, reference = wide_blur(grey, sigma), blur_reference(grey, sigma)
+        difference = np.abs(fast - reference)
+        assert difference.mean() < 0.3 and difference.max() < 4.0, (sigma, difference.mean(), difference.max())
+        assert np.abs(reference - grey).mean() > 10 * difference.mean()  # the blur itself is far from the image
+    np.testing.assert_array_equal(wide_blur(grey, 4.0), blur_reference(grey, 4.0))
 
 
 def test_high_pass_prefilter_keeps_matches_exact_under_a_brightness_ramp():
