@@ -75,6 +75,24 @@ class TrackerConfig:
     0.25 / 0.32 / 0.24 against 0.26 / 0.34 / 0.41, seed 2 0.32 / 0.34 / 0.35 against 0.43 / 0.35 / 0.29; 7-Scenes
     (tracker seeds 0-6, with its high-pass prefilter) 2.79-3.23 against 2.72-3.50 cm; the KITTI snippet 4.67 / 7.03 /
     6.98 against 3.97 / 3.62 / 7.76 cm."""
+    klt_guided_levels: Optional[int] = 0
+    """Not None: each frame after initialisation is measured in two stages: the newest pair (the previous frame's
+    patches into the new frame) with the full pyramid; a homography fitted from its reprojections to its matches
+    (what the motion model's pose error does to the image where that error is a rotation); then the older frames'
+    patches from their reprojections moved by it, with this many pyramid levels above the base image. The new
+    frame's own patches (their depths not known yet) keep the full pyramid, and a frame whose homography misses
+    (`klt_guided_fit_px`) is measured as with None. None: every pair with the full pyramid from the motion model's
+    reprojections. Started within a pixel or so of their match, the older patches need no coarse levels, which on a
+    repetitive texture (7-Scenes' striped carpet) can pull a track into the wrong stripe. 0 against None, tracker
+    seeds 0-6 on 7-Scenes: 2.57 / 2.39 / 2.22 / 2.16 / 2.21 / 2.47 / 2.28 cm (mean 2.33) against 2.66 / 2.38 / 2.75 /
+    2.18 / 2.22 / 2.69 / 2.72 (2.51); 1 level: mean 2.39. Seeds 0-2 on the synthetic rooms: seed 0 0.56 / 0.58 / 0.40
+    against 0.52 / 0.68 / 0.41 cm, seed 1 0.28 / 0.29 / 0.24 against 0.25 / 0.32 / 0.24, seed 2 0.30 / 0.43 / 0.26
+    against 0.32 / 0.34 / 0.35. Guided: 363 of 371 frames on 7-Scenes, 291 of 292 on the seed-0 room, none on the
+    KITTI snippet's fast forward motion (its trajectory is the same as with None). A pose-only PnP correction of the
+    new frame from the newest pair in place of the homography lost the KITTI snippet (2-6 m)."""
+    klt_guided_fit_px: float = 1.0
+    """The guided stage's homography is used where it fits 90 % of the newest pair's weighted matches within this
+    (pixels)."""
     klt_highpass_sigma: Optional[float] = None
     """> 0: Lucas-Kanade and patch selection see each frame minus its Gaussian blur of this many pixels (at the
     working size), which removes slow brightness changes of a real camera (auto-exposure, vignetting); 0: the grey

@@ -51,10 +51,11 @@ class CorrespondenceOperator(Protocol):
         """Per-frame work done once (features, pyramids)."""
 
     def correct(self, sources: Sequence[FrameImage], targets: Sequence[FrameImage], uv_source: np.ndarray,
-                uv_reprojected: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                uv_reprojected: np.ndarray, guided: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """P pairs of frames (sources[p] -> targets[p]); uv_source (P, M, 2) the patch centres in each source frame,
         uv_reprojected (P, M, 2) their current reprojections in its target frame -> (delta (P, M, 2), weight
-        (P, M, 2)): the correspondence is uv_reprojected + delta."""
+        (P, M, 2)): the correspondence is uv_reprojected + delta. `guided`: the reprojections come from a target
+        pose that the target's own matches have already corrected, so an operator may search nearer to them."""
 
 
 def _within(uv: np.ndarray, w: int, h: int, margin: float = 0.0) -> np.ndarray:
@@ -81,6 +82,8 @@ class KLTOperator:
     """Pyramid levels above the base image for the backward check, which starts at the patch centre itself. Each
     OpenCV call builds both images' pyramids anew (0.49 of 0.91 ms for 96 points at 3 levels, 0.06 at none), so the
     check at the base image alone makes tracking about a quarter faster (benchmark fps, README)."""
+    guided_levels: Optional[int] = None
+    """Pyramid levels above the base image for the forward tracks of a `guided` call (None: `levels`)."""
     highpass_sigma: float = 0.0
     """> 0: Lucas-Kanade and patch selection see `high_pass(grey, sigma)` instead of the grey image (see there)."""
 
@@ -98,7 +101,8 @@ class KLTOperator:
         )
         return out.reshape(-1, 2).astype(np.float64), status.reshape(-1).astype(bool), err.reshape(-1)
 
-    def _track_pair(self, source: FrameImage, target: FrameImage, uv: np.ndarray, guess: np.ndarray):
+    def _track_pair(self, source: FrameImage, target: FrameImage, uv: np.ndarray, guess: np.ndarray,
+                    levels: Optional[int] = None):
         """One pair: (forward (M, 2), forward ok (M,), error (M,), backward (M, 2), backward ok (M,)), NaN / False /
         inf where Lucas-Kanade was not run: not from a start over `outside_margin` px outside the target image (a
         patch that has left the view), and the backward check not where the forward track failed (those edges get
@@ -108,7 +112,7 @@ class KLTOperator:
         forward, ok, err = np.full((m, 2), np.nan), np.zeros(m, bool), np.full(m, np.inf)
         track = np.flatnonzero(_within(guess, w, h, self.outside_margin))
         if len(track):
-            forward[track], ok[track], err[track] = self._lk(source, target, uv[track], guess[track])
+            forward[track], ok[track], err[track] = self._lk(source, target, uv[track], guess[track], levels)
         forward_good = ok & _within(forward, w, h) & np.isfinite(forward).all(1)
         backward, ok_back = np.full((m, 2), np.nan), np.zeros(m, bool)
         check = np.flatnonzero(forward_good)
@@ -116,14 +120,15 @@ class KLTOperator:
             backward[check], ok_back[check], _ = self._lk(target, source, forward[check], uv[check], self.backward_levels)
         return forward, forward_good, err, backward, ok_back
 
-    def correct(self, sources, targets, uv_source, uv_reprojected):
+    def correct(self, sources, targets, uv_source, uv_reprojected, guided=False):
         P, M = uv_source.shape[:2]
         if P * M == 0:
             return np.zeros((P, M, 2)), np.zeros((P, M, 2))
         h, w = targets[0].grey.shape
         guess = np.where(np.isfinite(uv_reprojected), uv_reprojected, uv_source)
         guess = np.clip(guess, -w, 2 * w)
-        tracks = [self._track_pair(*pair) for pair in zip(sources, targets, uv_source, guess)]
+        levels = self.guided_levels if guided else None
+        tracks = [self._track_pair(*pair, levels) for pair in zip(sources, targets, uv_source, guess)]
         forward, forward_good, err, backward, ok_back = (np.stack(part) for part in zip(*tracks))
         fb = np.linalg.norm(backward - uv_source, axis=-1)
         good = forward_good & ok_back & (fb < self.forward_backward_px)

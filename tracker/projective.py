@@ -61,3 +61,12 @@ def transfer_jacobians(point_j: torch.Tensor, j_from_i: torch.Tensor, intrinsics
     # T_j T_i^-1 with T_i <- Exp(xi) T_i becomes T_ji Exp(-xi) = Exp(-Ad(T_ji) xi) T_ji.
     Ji = -Jj @ adjoint(j_from_i)
     return Ji, Jj, Jd
+
+
+def apply_homography(H, uv):
+    """(3, 3) homography applied to (..., 2) pixel coordinates (numpy); NaN stays NaN."""
+    import numpy as np
+
+    p = uv @ H[:2, :2].T + H[:2, 2]
+    w = uv @ H[2, :2] + H[2, 2]
+    return p / np.where(np.abs(w) < 1e-12, 1e-12, w)[..., None]

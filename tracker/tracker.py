@@ -20,7 +20,7 @@ from tracker.correspondence import CorrespondenceOperator, FrameImage, KLTOperat
 from tracker.events import KeyframeEvent, TrackingLost
 from tracker.lie import inverse, se3_exp, se3_log
 from tracker.patches import select_patches
-from tracker.projective import transfer
+from tracker.projective import apply_homography, transfer
 from tracker.trajectory_io import interpolate_world_from_cam
 from tracker.two_view import two_view_start
 
@@ -64,7 +64,8 @@ class Tracker:
         self.working_size: Optional[tuple[int, int]] = None
         self.operator = operator or KLTOperator(
             config.klt_window, config.klt_levels, config.forward_backward_px,
-            backward_levels=config.klt_backward_levels, highpass_sigma=config.klt_highpass_sigma or 0.0)
+            backward_levels=config.klt_backward_levels, guided_levels=config.klt_guided_levels,
+            highpass_sigma=config.klt_highpass_sigma or 0.0)
         self.rng = np.random.default_rng(config.seed)
         B, M = config.removal_window + 1, config.patches_per_frame
         self.capacity = B
@@ -98,6 +99,8 @@ class Tracker:
         self.secured: set[int] = set()
         self.initialized = False
         self.lost_streak = 0
+        self._last_guess = np.zeros((0, config.patches_per_frame, 2))  # the last `_measure` call's reprojections
+        self.guided_frames = [0, 0]  # frames measured guided / not (the homography's fit failed), klt_guided_levels
         self.image_shape: Optional[tuple[int, int]] = None
         self.anchor = np.eye(4)  # cam_from_world where a (re-)initialised segment starts
 
@@ -349,18 +352,39 @@ class Tracker:
 
     def _add_edges(self, new: int) -> int:
         """Measures the edges of the new slot (the patches of the last `patch_lifetime` slots into it, its own patches
-        into the last `backward_edges` slots) in one call of the operator; returns how many got weight."""
-        pairs = []
-        for slot in range(max(0, new - self.config.patch_lifetime), new):
-            pairs.append((slot, new))
-            if slot >= new - self.config.backward_edges:
-                pairs.append((new, slot))
+        into the last `backward_edges` slots); returns how many got weight. One call of the operator, or, with
+        `klt_guided_levels` once initialised, the newest pair first, a pose-only correction of the new slot from it,
+        then the other pairs (see the config)."""
+        forward = [(slot, new) for slot in range(max(0, new - self.config.patch_lifetime), new)]
+        backward = [(new, slot) for slot in range(max(0, new - self.config.backward_edges), new)]
+        if not (self.initialized and self.config.klt_guided_levels is not None and len(forward) > 1):
+            pairs = [p for slot in range(max(0, new - self.config.patch_lifetime), new)
+                     for p in ([(slot, new), (new, slot)] if slot >= new - self.config.backward_edges else [(slot, new)])]
+            return self._measure(pairs)
+        first_edge = self.num_edges
+        good = self._measure(forward[-1:])
+        H = self._guess_correction(first_edge, self._last_guess[0])
+        if H is None:
+            self.guided_frames[1] += 1
+            return good + self._measure(forward[:-1]) + self._measure(backward)
+        self.guided_frames[0] += 1
+        return good + self._measure(forward[:-1], correction=H) + self._measure(backward)
+
+    def _measure(self, pairs: list[tuple[int, int]], correction: Optional[np.ndarray] = None) -> int:
+        """Runs the operator on `pairs` (source slot, target slot) and appends their edges; returns how many got
+        weight. `correction`: a homography applied to the reprojections before the operator starts from them, which
+        it is told are guided."""
         if not pairs:
             return 0
         guess = self._reprojections(pairs)  # (P, M, 2)
+        guided = correction is not None
+        if guided:
+            guess = apply_homography(correction, guess)
+        self._last_guess = guess
         src, dst = np.array(pairs).T
+        hint = {"guided": True} if guided else {}  # (operators without the hint are called as before)
         delta, weight = self.operator.correct([self.images[a] for a in src], [self.images[b] for b in dst],
-                                              self.uv[src].numpy(), guess)
+                                              self.uv[src].numpy(), guess, **hint)
         P, M = guess.shape[:2]
         e, m = self.num_edges, P * M
         if e + m > len(self.edge_src):
@@ -372,6 +396,25 @@ class Tracker:
         self.edge_weight[e : e + m] = weight.reshape(m, 2)
         self.num_edges += m
         return int((weight[..., 0] > 0).sum())
+
+    def _guess_correction(self, first_edge: int, guess: np.ndarray) -> Optional[np.ndarray]:
+        """A homography (3, 3) from the newest pair's reprojections `guess` (M, 2) to its correspondences (its edges
+        stored from `first_edge` on), least squares over the weighted edges; None where fewer than 12 have weight or
+        where it leaves the 90th percentile of their residuals over `klt_guided_fit_px` (the new frame's pose error
+        is not a rotation alone: fast translation, parallax)."""
+        import cv2
+
+        M = self.config.patches_per_frame
+        good = self.edge_weight[first_edge : first_edge + M, 0] > 0
+        if good.sum() < 12:
+            return None
+        src = guess[good].astype(np.float64)
+        dst = self.edge_target[first_edge : first_edge + M][good]
+        H, _ = cv2.findHomography(src, dst, 0)
+        if H is None or not np.isfinite(H).all():
+            return None
+        residual = np.linalg.norm(apply_homography(H, src) - dst, axis=-1)
+        return H if np.percentile(residual, 90) <= self.config.klt_guided_fit_px else None
 
     def _remove_edges(self, keep: np.ndarray) -> None:
         count = int(keep.sum())

@@ -103,3 +103,21 @@ def test_the_backward_check_runs_at_the_set_pyramid_levels(monkeypatch):
         assert levels == [3, backward]
         np.testing.assert_allclose(delta[0], [[3.0, -2.0]] * 2, atol=0.1)
         assert (weight > 0.3).all()
+
+
+def test_a_guided_call_tracks_forward_at_the_guided_levels(monkeypatch):
+    """A `guided` call (starts already corrected by the target's own matches) runs the forward track at
+    `guided_levels`; an unguided one at the full pyramid."""
+    levels = []
+    lk = cv2.calcOpticalFlowPyrLK
+    monkeypatch.setattr(cv2, "calcOpticalFlowPyrLK", lambda *a, **k: levels.append(k["maxLevel"]) or lk(*a, **k))
+    a, b = _textured_pair()
+    uv = np.array([[[100.0, 100.0], [160.0, 120.0]]])
+    start = uv + [[2.6, -1.7]]  # within a pixel of the match (3, -2)
+    op = KLTOperator(levels=3, backward_levels=0, guided_levels=0)
+    for guided, forward_levels in ((True, 0), (False, 3)):
+        levels.clear()
+        delta, weight = op.correct([op.prepare(a)], [op.prepare(b)], uv, start, guided=guided)
+        assert levels == [forward_levels, 0]
+        np.testing.assert_allclose((start + delta)[0], uv[0] + [3.0, -2.0], atol=0.1)
+        assert (weight > 0.3).all()

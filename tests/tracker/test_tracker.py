@@ -196,3 +196,48 @@ def test_the_high_pass_prefilter_follows_the_dataset_unless_set(sequence):
     assert tracker_for(convention, TrackerConfig()).operator.highpass_sigma == 16.0
     assert tracker_for(convention, TrackerConfig(klt_highpass_sigma=0.0)).operator.highpass_sigma == 0.0
     assert tracker_for(replace(sequence, tracking_highpass_sigma=None), TrackerConfig()).operator.highpass_sigma == 0.0
+
+
+def test_guided_frames_track_their_older_pairs_from_corrected_starts(sequence, monkeypatch):
+    """With `klt_guided_levels` (the default) the older frames' patches are measured guided (at the base image) from
+    the newest pair's homography on most frames, as accurately; with None no frame is."""
+    guided_calls = []
+    from tracker.correspondence import KLTOperator
+
+    correct = KLTOperator.correct
+    monkeypatch.setattr(KLTOperator, "correct",
+                        lambda self, *a, guided=False: guided_calls.append(guided) or correct(self, *a, guided=guided))
+    for levels in (0, None):
+        guided_calls.clear()
+        tracker = Tracker(TrackerConfig(keyframe_threshold=2.0, klt_guided_levels=levels), sequence.intrinsics.as_array())
+        for i in range(60):
+            tracker(float(i), sequence.image(i))
+        trajectory, _ = tracker.terminate()
+        assert ate_rmse(trajectory.world_from_cam, sequence.gt_poses()[:60], trajectory.timestamps) < ATE_BOUND_60
+        guided, fallback = tracker.guided_frames
+        if levels is None:
+            assert guided == fallback == 0 and not any(guided_calls)
+        else:
+            assert guided > 0.8 * (60 - 8) and sum(guided_calls) == guided
+
+
+def test_the_guided_homography_is_kept_only_where_it_fits(sequence):
+    """`_guess_correction` returns the homography that maps the newest pair's reprojections to its matches, and
+    None where the matches have parallax that no homography explains, or too few have weight."""
+    tracker = Tracker(TrackerConfig(), sequence.intrinsics.as_array())
+    M = tracker.config.patches_per_frame
+    rng = np.random.default_rng(0)
+    guess = rng.uniform([10, 10], [150, 110], (M, 2))
+    H = np.array([[1.0, -0.01, 2.5], [0.012, 1.0, -1.5], [2e-5, -1e-5, 1.0]])
+    mapped = cv2.perspectiveTransform(guess[None], H)[0]
+    tracker.edge_weight[:M] = 1.0
+    tracker.edge_target[:M] = mapped
+    from tracker.projective import apply_homography
+
+    fitted = tracker._guess_correction(0, guess)
+    np.testing.assert_allclose(apply_homography(fitted, guess), mapped, atol=1e-3)
+    tracker.edge_target[:M] = mapped + rng.normal(0, 3.0, (M, 2))  # parallax of a few pixels
+    assert tracker._guess_correction(0, guess) is None
+    tracker.edge_target[:M] = mapped
+    tracker.edge_weight[11:M] = 0.0
+    assert tracker._guess_correction(0, guess) is None
