@@ -54,8 +54,8 @@ class CorrespondenceOperator(Protocol):
                 uv_reprojected: np.ndarray, guided: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """P pairs of frames (sources[p] -> targets[p]); uv_source (P, M, 2) the patch centres in each source frame,
         uv_reprojected (P, M, 2) their current reprojections in its target frame -> (delta (P, M, 2), weight
-        (P, M, 2)): the correspondence is uv_reprojected + delta. `guided`: the reprojections come from a target
-        pose that the target's own matches have already corrected, so an operator may search nearer to them."""
+        (P, M, 2)): the correspondence is uv_reprojected + delta. `guided`: the reprojections were already corrected by
+        the target's own matches (the tracker's guided measurement), so an operator may search nearer to them."""
 
 
 def _within(uv: np.ndarray, w: int, h: int, margin: float = 0.0) -> np.ndarray:

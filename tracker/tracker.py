@@ -99,7 +99,6 @@ class Tracker:
         self.secured: set[int] = set()
         self.initialized = False
         self.lost_streak = 0
-        self._last_guess = np.zeros((0, config.patches_per_frame, 2))  # the last `_measure` call's reprojections
         self.guided_frames = [0, 0]  # frames measured guided / not (the homography's fit failed), klt_guided_levels
         self.image_shape: Optional[tuple[int, int]] = None
         self.anchor = np.eye(4)  # cam_from_world where a (re-)initialised segment starts
@@ -353,34 +352,34 @@ class Tracker:
     def _add_edges(self, new: int) -> int:
         """Measures the edges of the new slot (the patches of the last `patch_lifetime` slots into it, its own patches
         into the last `backward_edges` slots); returns how many got weight. One call of the operator, or, with
-        `klt_guided_levels` once initialised, the newest pair first, a pose-only correction of the new slot from it,
-        then the other pairs (see the config)."""
+        `klt_guided_levels` once initialised, the newest pair first, a homography from its reprojections to its
+        matches, then the older pairs from reprojections corrected by it (see the config)."""
         forward = [(slot, new) for slot in range(max(0, new - self.config.patch_lifetime), new)]
         backward = [(new, slot) for slot in range(max(0, new - self.config.backward_edges), new)]
         if not (self.initialized and self.config.klt_guided_levels is not None and len(forward) > 1):
-            pairs = [p for slot in range(max(0, new - self.config.patch_lifetime), new)
-                     for p in ([(slot, new), (new, slot)] if slot >= new - self.config.backward_edges else [(slot, new)])]
-            return self._measure(pairs)
+            pairs = []
+            for slot in range(max(0, new - self.config.patch_lifetime), new):
+                pairs.append((slot, new))
+                if slot >= new - self.config.backward_edges:
+                    pairs.append((new, slot))
+            return self._measure(pairs)[0]
         first_edge = self.num_edges
-        good = self._measure(forward[-1:])
-        H = self._guess_correction(first_edge, self._last_guess[0])
-        if H is None:
-            self.guided_frames[1] += 1
-            return good + self._measure(forward[:-1]) + self._measure(backward)
-        self.guided_frames[0] += 1
-        return good + self._measure(forward[:-1], correction=H) + self._measure(backward)
+        good, guess = self._measure(forward[-1:])
+        H = self._guess_correction(first_edge, guess[0])
+        self.guided_frames[0 if H is not None else 1] += 1
+        return good + self._measure(forward[:-1], correction=H)[0] + self._measure(backward)[0]
 
-    def _measure(self, pairs: list[tuple[int, int]], correction: Optional[np.ndarray] = None) -> int:
+    def _measure(self, pairs: list[tuple[int, int]], correction: Optional[np.ndarray] = None
+                 ) -> tuple[int, np.ndarray]:
         """Runs the operator on `pairs` (source slot, target slot) and appends their edges; returns how many got
-        weight. `correction`: a homography applied to the reprojections before the operator starts from them, which
-        it is told are guided."""
+        weight and the reprojections (P, M, 2) it started from. `correction`: a homography applied to the
+        reprojections before the operator starts from them, which it is told are guided."""
         if not pairs:
-            return 0
+            return 0, np.zeros((0, self.config.patches_per_frame, 2))
         guess = self._reprojections(pairs)  # (P, M, 2)
         guided = correction is not None
         if guided:
             guess = apply_homography(correction, guess)
-        self._last_guess = guess
         src, dst = np.array(pairs).T
         hint = {"guided": True} if guided else {}  # (operators without the hint are called as before)
         delta, weight = self.operator.correct([self.images[a] for a in src], [self.images[b] for b in dst],
@@ -395,7 +394,7 @@ class Tracker:
         self.edge_target[e : e + m] = (guess + delta).reshape(m, 2)
         self.edge_weight[e : e + m] = weight.reshape(m, 2)
         self.num_edges += m
-        return int((weight[..., 0] > 0).sum())
+        return int((weight[..., 0] > 0).sum()), guess
 
     def _guess_correction(self, first_edge: int, guess: np.ndarray) -> Optional[np.ndarray]:
         """A homography (3, 3) from the newest pair's reprojections `guess` (M, 2) to its correspondences (its edges
