@@ -68,7 +68,11 @@ class NerfVODataParserConfig(DataParserConfig):
     """Alignment of the dense depth to the patch depths; None: the backend's default (mvs and sparse are at the
     tracker's scale already, ground truth is scaled by least squares)."""
     mvs_neighbours: int = 4
-    """Keyframes nearest in time that multi-view stereo matches against."""
+    """Keyframes nearest in time that multi-view stereo matches against (of those far enough: mvs-min-baseline)."""
+    mvs_min_baseline: float = 0.02
+    """Multi-view stereo matches only keyframes whose camera centre is at least this fraction of the keyframe's
+    median patch depth away, each also that far from the others chosen (0: the nearest in time, whatever their
+    baseline). A keyframe's prior waits for two such newer keyframes (or 8 newer ones)."""
 
     def open(self) -> FrameStream:
         return open_stream(self.data, self.format, self.start, self.end, self.stride, self.resize, self.calibration)
@@ -118,7 +122,8 @@ class NerfVODataParser(DataParser):
         alignment = self.config.alignment
         if backend == "ground-truth" and self.config.pose_source == "ground-truth":
             alignment = alignment or "none"  # metric depth for metric poses
-        config = DenseStageConfig(backend=backend, alignment=alignment, neighbours=self.config.mvs_neighbours)
+        config = DenseStageConfig(backend=backend, alignment=alignment, neighbours=self.config.mvs_neighbours,
+                                   min_baseline=self.config.mvs_min_baseline)
         return DenseStage(config, gt_depth=stream.gt_depth, omnidata=self._omnidata)
 
     def _check_omnidata(self) -> None:

@@ -62,6 +62,8 @@ class Frontend:
         """Keyframes whose prior was rescaled since their files were written (the dense thread's own)."""
         self.priors_rescaled = 0
         """How many times a prior was rescaled to its keyframe's moved patch depths."""
+        self.priors_recomputed = 0
+        """How many provisional priors were computed again against farther keyframes (`DenseStage.upgrades`)."""
         self._events: queue.Queue = queue.Queue(maxsize=queue_size)
         self._stop = threading.Event()
         self._lock = threading.Lock()
@@ -210,6 +212,8 @@ class Frontend:
                 if self._stop.is_set():
                     return
                 self._insert(k)
+            for k in self.stage.upgrades(final=final):
+                self._upgrade(k)
             if final:
                 self.store.finish()
                 self._rewrite(list(self._rescaled))
@@ -242,6 +246,17 @@ class Frontend:
         self.writer.write(keyframe)
         self.store.insert(keyframe)
         self._write_poses()
+
+    def _upgrade(self, k: int) -> None:
+        """Computes keyframe k's provisional prior again (its stereo neighbours now have a baseline) and puts it in
+        the store and the run directory in place of the old one."""
+        prior = self.stage.prior(k)
+        if prior is None or not self.store.replace_prior(k, prior, self.stage.patch_depth[k]):
+            return
+        self.priors_recomputed += 1
+        slot = self.store.slot_of(k)
+        self.writer.write(replace(self.store.keyframes[slot], prior=self.store.prior(slot)))
+        LOGGER.debug("keyframe %d: prior computed again against keyframes %s", k, self.stage.matched.get(k))
 
     def _write_poses(self) -> None:
         poses, _, _ = self.store.poses()

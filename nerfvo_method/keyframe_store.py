@@ -107,17 +107,7 @@ class KeyframeStore:
             if slot >= self.capacity:
                 raise ValueError(f"the keyframe store is full ({self.capacity} keyframes)")
             self.images[slot] = torch.from_numpy(np.ascontiguousarray(keyframe.image))
-            prior = keyframe.prior
-            if prior is None:
-                self.depth[slot] = 0
-                self.depth_mask[slot] = False
-                self.normal_cam[slot] = 0
-                self.normal_mask[slot] = False
-            else:
-                self.depth[slot] = torch.from_numpy(np.asarray(prior.depth, np.float32))
-                self.depth_mask[slot] = torch.from_numpy(np.asarray(prior.depth_confidence, bool) & (prior.depth > 0))
-                self.normal_cam[slot] = torch.from_numpy(np.nan_to_num(prior.normal).astype(np.float16))
-                self.normal_mask[slot] = torch.from_numpy(np.asarray(prior.normal_confidence, bool))
+            self._write_prior(slot, keyframe.prior)
             self.world_from_cam[slot] = keyframe.world_from_cam
             self.frame_index[slot] = keyframe.frame_index
             self.timestamps[slot] = keyframe.timestamp
@@ -160,6 +150,31 @@ class KeyframeStore:
             self.keyframes[slot] = replace(self.keyframes[slot], patch_depth=np.asarray(patch_depth).copy())
             self._changed.notify_all()
         return True
+
+    def replace_prior(self, frame_index: int, prior: DensePrior, patch_depth: np.ndarray) -> bool:
+        """Puts a keyframe's prior computed again (standing on `patch_depth`) in place of its old one; False where
+        the keyframe is not in the store."""
+        with self._changed:
+            slot = self._slot_of.get(int(frame_index))
+            if slot is None:
+                return False
+            self._write_prior(slot, prior)
+            self.keyframes[slot] = replace(self.keyframes[slot], patch_depth=np.asarray(patch_depth).copy())
+            self._changed.notify_all()
+        return True
+
+    def _write_prior(self, slot: int, prior: Optional[DensePrior]) -> None:
+        """Fills a slot's prior buffers (no prior: nothing confident); the caller holds the lock."""
+        if prior is None:
+            self.depth[slot] = 0
+            self.depth_mask[slot] = False
+            self.normal_cam[slot] = 0
+            self.normal_mask[slot] = False
+            return
+        self.depth[slot] = torch.from_numpy(np.asarray(prior.depth, np.float32))
+        self.depth_mask[slot] = torch.from_numpy(np.asarray(prior.depth_confidence, bool) & (prior.depth > 0))
+        self.normal_cam[slot] = torch.from_numpy(np.nan_to_num(prior.normal).astype(np.float16))
+        self.normal_mask[slot] = torch.from_numpy(np.asarray(prior.normal_confidence, bool))
 
     def prior(self, slot: int) -> DensePrior:
         """A copy of a slot's current prior, from the buffers."""

@@ -25,7 +25,14 @@ class DenseStageConfig:
     alignment: Optional[str] = None
     """None: the backend's default"""
     neighbours: int = 4
-    """Keyframes nearest in time that multi-view stereo matches against."""
+    """Keyframes nearest in time that multi-view stereo matches against (of those far enough: `min_baseline`)."""
+    min_baseline: float = 0.02
+    """Multi-view stereo matches a keyframe only against keyframes whose camera centre lies at least this fraction of
+    its median patch depth away (0.02: a triangulation angle of about 1 degree), nearest in time first; the largest
+    baselines where none is that far. 0: the nearest in time, whatever their baseline. The first keyframes of a
+    sequence are a few frames apart (DPVO's initialisation keeps them all): matched against each other, the seed-2
+    room's first five priors were 4-11 % off the ground truth at the median (1-2 % for the next ones). A prior
+    computed before two keyframes that far have arrived is computed again once they have (`DenseStage.upgrades`)."""
     realign_tolerance: float = 0.01
     """A computed prior is rescaled when the median ratio of its keyframe's current patch depths to those it was
     aligned to leaves 1 +- this."""
@@ -47,6 +54,10 @@ class DenseStage:
         self.aligned_to: dict[int, np.ndarray] = {}
         """The patch depths each computed prior stands on (those it was computed with, or last rescaled to)."""
         self.pending: list[int] = []
+        self.matched: dict[int, list[int]] = {}
+        """The keyframes each computed multi-view stereo prior was matched against."""
+        self.provisional: set[int] = set()
+        """Keyframes whose prior was computed before `lookahead` newer keyframes lay at `min_baseline` from them."""
 
     @property
     def lookahead(self) -> int:
@@ -65,7 +76,8 @@ class DenseStage:
 
     def ready(self, final: bool = False) -> list[int]:
         """Pending keyframes whose neighbours are complete (all of them when `final`), oldest first; they leave the
-        pending list."""
+        pending list. Complete: `lookahead` newer keyframes, whatever their baseline (mapping starts early); a prior
+        computed before `lookahead` of them lie at `min_baseline` is provisional (`upgrades`)."""
         known = sorted(self.events)
         out = []
         for k in list(self.pending):
@@ -74,6 +86,55 @@ class DenseStage:
                 out.append(k)
                 self.pending.remove(k)
         return out
+
+    def upgrades(self, final: bool = False) -> list[int]:
+        """Keyframes whose provisional prior should be computed again (`prior`) now that `lookahead` newer keyframes
+        lie at `min_baseline` from them (or the stream has ended) and their stereo neighbours have changed."""
+        out = []
+        for k in sorted(self.provisional):
+            if not (final or self._far_newer(k) >= self.lookahead):
+                continue
+            if self.neighbours(k) != self.matched.get(k):
+                out.append(k)
+            else:
+                self.provisional.discard(k)
+        return out
+
+    def _far_newer(self, k: int) -> int:
+        newer = [j for j in self.events if j > k]
+        return int(np.count_nonzero(self._baselines(k, newer) >= self.config.min_baseline)) if newer else 0
+
+    def _baselines(self, k: int, others: list[int], centre: Optional[np.ndarray] = None) -> np.ndarray:
+        """(len(others),) the distance of each keyframe's camera centre from keyframe k's (or from `centre`), over
+        k's median patch depth (inf where k has no patch depth: any baseline will do)."""
+        depth = self.patch_depth[k]
+        depth = depth[np.isfinite(depth) & (depth > 0)]
+        centre = self.poses[k][:3, 3] if centre is None else centre
+        distance = np.array([np.linalg.norm(self.poses[j][:3, 3] - centre) for j in others])
+        return distance / np.median(depth) if len(depth) else np.full(len(others), np.inf)
+
+    def neighbours(self, k: int) -> list[int]:
+        """The keyframes multi-view stereo matches keyframe k against: of those at `min_baseline` or farther from it,
+        nearest in time first, each also that far from the ones already chosen (views that add a baseline, not the
+        same one again), then the others of them; where none is that far, the farthest."""
+        others = [j for j in sorted(self.events) if j != k]
+        if not others:
+            return []
+        baseline = self._baselines(k, others)
+        far = [j for j, b in zip(others, baseline) if b >= self.config.min_baseline]
+        if not far:
+            order = np.lexsort((np.abs(np.array(others) - k), -baseline))  # the farthest, then the nearest in time
+            return [others[i] for i in order[: self.config.neighbours]]
+        far.sort(key=lambda j: abs(j - k))  # stable: the older first on a tie
+        chosen: list[int] = []
+        for j in far:
+            if len(chosen) == self.config.neighbours:
+                break
+            apart = self._baselines(k, chosen, self.poses[j][:3, 3]) if chosen else np.zeros(0)
+            if (apart >= self.config.min_baseline).all():
+                chosen.append(j)
+        chosen += [j for j in far if j not in chosen][: self.config.neighbours - len(chosen)]
+        return chosen
 
     def view(self, k: int) -> KeyframeView:
         e = self.events[k]
@@ -105,15 +166,17 @@ class DenseStage:
         prior = self._compute(k)
         if prior is not None:
             self.aligned_to[k] = self.patch_depth[k]
+        self.provisional.discard(k)
+        if self.config.backend == "mvs" and self.config.min_baseline > 0 and self._far_newer(k) < self.lookahead:
+            self.provisional.add(k)
         return prior
 
     def _compute(self, k: int) -> Optional[DensePrior]:
         backend = self.config.backend
         if backend == "none":
             return None
-        known = np.array(sorted(self.events), np.int64)
-        order = np.argsort(np.abs(known - k), kind="stable")
-        neighbours = [self.view(int(j)) for j in known[order] if j != k][: self.config.neighbours]
+        self.matched[k] = self.neighbours(k)
+        neighbours = [self.view(j) for j in self.matched[k]]
         gt_depth = None
         if backend == "ground-truth":
             gt_depth = self._gt_depth(k) if self._gt_depth is not None else None

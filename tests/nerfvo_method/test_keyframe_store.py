@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -100,6 +101,23 @@ def test_a_failed_producer_wakes_the_waiting_reader():
         store.wait_for(2, timeout=10)
 
 
+def test_a_prior_computed_again_replaces_the_old_one_in_the_buffers_that_rays_read():
+    from nerfvo_method.geometry.priors import DensePrior
+
+    def prior(depth: float) -> DensePrior:
+        normal = np.zeros((H, W, 3), np.float32)
+        normal[..., 2] = -1
+        return DensePrior(np.full((H, W), depth, np.float32), np.ones((H, W), bool), normal, np.ones((H, W), bool))
+
+    store = KeyframeStore(capacity=3, height=H, width=W)
+    store.insert(replace(_keyframe(4), prior=prior(2.0)))
+    assert store.replace_prior(4, prior(3.0), np.array([3.0]))
+    assert np.all(store.prior(0).depth == 3.0) and store.keyframes[0].patch_depth.tolist() == [3.0]
+    sample = store.sample(16, torch.Generator().manual_seed(0))
+    assert torch.all(sample.depth == 3.0) and torch.all(sample.depth_mask)
+    assert not store.replace_prior(5, prior(1.0), np.array([1.0]))  # not in the store
+
+
 def _event(k: int) -> KeyframeEvent:
     image = np.zeros((H, W, 3), np.uint8)
     pose = np.eye(4)
@@ -119,6 +137,62 @@ def test_multi_view_stereo_waits_for_newer_neighbours_and_the_others_do_not():
     sparse = DenseStage(DenseStageConfig(backend="sparse"))
     sparse.add(_event(3))
     assert sparse.ready() == [3]
+
+
+def _event_at(k: int, z: float) -> KeyframeEvent:
+    """A keyframe whose camera centre is at depth z along the optical axis, its one patch 1 unit deep."""
+    event = _event(k)
+    pose = np.eye(4)
+    pose[2, 3] = z
+    return replace(event, patch_depth=np.array([1.0]), window_world_from_cam=pose[None])
+
+
+def test_stereo_neighbours_are_chosen_by_baseline_then_time():
+    """DPVO's initialisation keeps its first frames as keyframes a few frames apart: their stereo partners must be
+    keyframes that add a baseline, and each chosen partner must add one of its own."""
+    stage = DenseStage(DenseStageConfig(backend="mvs", neighbours=4, min_baseline=0.02))
+    for k, z in [(0, 0.0), (1, 0.001), (2, 0.002), (3, 0.003), (4, 0.004), (20, 0.05), (41, 0.10)]:
+        stage.add(_event_at(k, z))
+    assert stage.neighbours(0) == [20, 41]  # never its clustered neighbours 1-4
+    # Keyframe 20: the nearest in time, 4, then not 3, 2, 1, 0 (within 2 % of 4) but 41; then the rest by time.
+    assert stage.neighbours(20) == [4, 41, 3, 2]
+    nearest = DenseStage(DenseStageConfig(backend="mvs", neighbours=4, min_baseline=0.0))
+    for k, z in [(0, 0.0), (1, 0.001), (2, 0.002), (3, 0.003), (4, 0.004), (20, 0.05)]:
+        nearest.add(_event_at(k, z))
+    assert nearest.neighbours(0) == [1, 2, 3, 4] and nearest.neighbours(20) == [4, 3, 2, 1]  # the old rule
+    paused = DenseStage(DenseStageConfig(backend="mvs", neighbours=2, min_baseline=0.5))
+    for k in range(5):
+        paused.add(_event_at(k, 0.01 * k * k))  # all within 0.5 of each other
+    assert paused.neighbours(1) == [4, 3]  # then the farthest (0.15 and 0.08 away), not 0 and 2 (0.01, 0.03)
+
+
+def test_a_prior_computed_before_far_keyframes_arrive_is_computed_again_once_they_have():
+    """Mapping starts on the first keyframes' priors (two newer keyframes, whatever their baseline); those priors
+    are provisional and are computed again when two keyframes at the baseline have arrived."""
+    stage = DenseStage(DenseStageConfig(backend="mvs", neighbours=4, min_baseline=0.02))
+    computed, upgrades = [], []
+    for k, z in [(0, 0.0), (1, 0.001), (2, 0.002), (3, 0.003), (4, 0.004), (20, 0.05), (41, 0.10)]:
+        stage.add(_event_at(k, z))
+        for j in stage.ready():
+            stage.prior(j)
+            computed.append(j)
+        upgrades.append(stage.upgrades())
+    assert computed == [0, 1, 2, 3, 4]  # as soon as two newer keyframes exist
+    assert stage.matched[0] == [2, 1] and stage.matched[4] == [20, 41]  # 0: the farthest then known; 4: far ones
+    assert upgrades == [[], [], [], [], [], [], [0, 1, 2, 3]]  # 4 was matched against 20 and 41 already
+    for j in upgrades[-1]:
+        stage.prior(j)
+    assert stage.matched[0] == [20, 41] and stage.upgrades() == [] and not stage.provisional
+    ended = DenseStage(DenseStageConfig(backend="mvs", neighbours=4, min_baseline=0.02))
+    for k, z in [(0, 0.0), (1, 0.001), (2, 0.002), (3, 0.05)]:
+        ended.add(_event_at(k, z))
+        for j in ended.ready():
+            ended.prior(j)
+    assert ended.matched == {0: [2, 1], 1: [3]} and ended.provisional == {0, 1}
+    assert ended.upgrades() == []  # one far keyframe (3) of the two needed
+    assert ended.upgrades(final=True) == [0]  # at the end, with what there is: 0 now sees 3; 1 saw it already
+    assert ended.provisional == {0}
+    assert DenseStage(DenseStageConfig(backend="mvs", min_baseline=0.0)).upgrades(final=True) == []
 
 
 def test_a_keyframe_without_neighbours_or_patch_depths_falls_back_with_a_logged_reason(caplog):

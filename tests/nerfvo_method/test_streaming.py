@@ -91,6 +91,8 @@ def test_a_run_directory_replays_into_the_same_store(sequence40, tmp_path):
     live = pipeline.datamanager.store
     # the window moved some secured keyframes' patch depths, and their priors followed (the files too: below)
     assert pipeline.datamanager.frontend.priors_rescaled > 0
+    # the first keyframes' priors were computed again once keyframes with a baseline had come (the files too)
+    assert pipeline.datamanager.frontend.priors_recomputed > 0
     replay = _pipeline(sequence40, tmp_path).datamanager  # keyframes on disk: no tracking this time
     assert replay.frontend is None and replay.train_dataparser_outputs.metadata["mode"] == "replay"
     k = live.count
