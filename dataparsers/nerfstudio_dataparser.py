@@ -69,10 +69,11 @@ class NerfVODataParserConfig(DataParserConfig):
     tracker's scale already, ground truth is scaled by least squares)."""
     mvs_neighbours: int = 4
     """Keyframes nearest in time that multi-view stereo matches against (of those far enough: mvs-min-baseline)."""
-    mvs_min_baseline: float = 0.02
-    """Multi-view stereo matches only keyframes whose camera centre is at least this fraction of the keyframe's
-    median patch depth away, each also that far from the others chosen (0: the nearest in time, whatever their
-    baseline). A keyframe's prior waits for two such newer keyframes (or 8 newer ones)."""
+    mvs_min_baseline: float = 0.0
+    """> 0: multi-view stereo matches only keyframes whose camera centre is at least this fraction of the keyframe's
+    median patch depth away, each also that far from the others chosen, and a prior computed before two such newer
+    keyframes had come is computed again once they have (0.02 gives the first keyframes far better priors, but the
+    pose refinement no gain: README, dense geometry). 0: the nearest in time, whatever their baseline."""
 
     def open(self) -> FrameStream:
         return open_stream(self.data, self.format, self.start, self.end, self.stride, self.resize, self.calibration)

@@ -26,13 +26,18 @@ class DenseStageConfig:
     """None: the backend's default"""
     neighbours: int = 4
     """Keyframes nearest in time that multi-view stereo matches against (of those far enough: `min_baseline`)."""
-    min_baseline: float = 0.02
-    """Multi-view stereo matches a keyframe only against keyframes whose camera centre lies at least this fraction of
-    its median patch depth away (0.02: a triangulation angle of about 1 degree), nearest in time first; the largest
-    baselines where none is that far. 0: the nearest in time, whatever their baseline. The first keyframes of a
-    sequence are a few frames apart (DPVO's initialisation keeps them all): matched against each other, the seed-2
-    room's first five priors were 4-11 % off the ground truth at the median (1-2 % for the next ones). A prior
-    computed before two keyframes that far have arrived is computed again once they have (`DenseStage.upgrades`)."""
+    min_baseline: float = 0.0
+    """> 0: multi-view stereo matches a keyframe only against keyframes whose camera centre lies at least this
+    fraction of its median patch depth away (0.02: a triangulation angle of about 1 degree), nearest in time first,
+    each also that far from the ones already chosen; the largest baselines where none is that far; a prior computed
+    before two keyframes that far have arrived is computed again once they have (`DenseStage.upgrades`). 0 (the
+    default): the nearest in time, whatever their baseline. The first keyframes of a sequence are a few frames apart
+    (DPVO's initialisation keeps them all) and, matched against each other, get poor priors (the seed-2 room's first
+    five 4-11 % off the ground truth at the median, 1-2 % for the next ones; on streamed runs of the seed-0 and
+    seed-1 rooms 1-4 % of their pixels confident, against 69-73 % at 0.02). Yet the joint pose optimisation did not
+    gain from the better priors: in replay (2000 iterations, training seeds 42 and 7) the seed-1 room's refined ATE was
+    0.264 / 0.249 cm at 0.02 against 0.232 / 0.233 at 0 (tracking 0.278), the seed-2 room's 0.300 / 0.305 against
+    0.294 / 0.308 (README, dense geometry)."""
     realign_tolerance: float = 0.01
     """A computed prior is rescaled when the median ratio of its keyframe's current patch depths to those it was
     aligned to leaves 1 +- this."""

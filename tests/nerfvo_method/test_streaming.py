@@ -17,7 +17,7 @@ def sequence40(tmp_path_factory):
     return generate_sequence(tmp_path_factory.mktemp("s40") / "seq", num_frames=40, width=64, height=48, seed=3)
 
 
-def _pipeline(data, run_dir, fps=None, resize=None):
+def _pipeline(data, run_dir, fps=None, resize=None, **dataparser):
     from nerfvo_method.method import build_method
     from nerfvo_method.profiles import apply_cpu_profile
 
@@ -27,6 +27,8 @@ def _pipeline(data, run_dir, fps=None, resize=None):
     datamanager.dataparser.data = data
     datamanager.dataparser.run_dir = run_dir
     datamanager.dataparser.resize = resize
+    for name, value in dataparser.items():
+        setattr(datamanager.dataparser, name, value)
     datamanager.train_num_rays_per_batch = 128
     datamanager.fps = fps
     return config.pipeline.setup(device="cpu", test_mode="val")
@@ -86,7 +88,7 @@ def test_training_runs_while_keyframes_stream_in(sequence40, tmp_path):
 
 
 def test_a_run_directory_replays_into_the_same_store(sequence40, tmp_path):
-    pipeline = _pipeline(sequence40, tmp_path)
+    pipeline = _pipeline(sequence40, tmp_path, mvs_min_baseline=0.02)  # (the files of recomputed priors too)
     pipeline.datamanager.finish(60)
     live = pipeline.datamanager.store
     # the window moved some secured keyframes' patch depths, and their priors followed (the files too: below)
