@@ -254,8 +254,7 @@ class Frontend:
         if prior is None or not self.store.replace_prior(k, prior, self.stage.patch_depth[k]):
             return
         self.priors_recomputed += 1
-        slot = self.store.slot_of(k)
-        self.writer.write(replace(self.store.keyframes[slot], prior=self.store.prior(slot)))
+        self._rewrite([k])  # (its files hold the store's prior now, a rescale pending for them too)
         LOGGER.debug("keyframe %d: prior computed again against keyframes %s", k, self.stage.matched.get(k))
 
     def _write_poses(self) -> None:
