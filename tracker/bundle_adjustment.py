@@ -104,24 +104,31 @@ def solve(cam_from_world, inv_depth, free_poses, free_depths, B, gp, Ep, C, gd, 
     diagonal, gd (D,) by eliminating the depths (Schur complement) and back-substituting them; returns the updated
     (cam_from_world, inv_depth)."""
     P, D = len(free_poses), len(free_depths)
+    Bm = B.view(P, P, 6, 6).permute(0, 2, 1, 3).reshape(6 * P, 6 * P)
+    Em = Ep[: P * D].view(P, D, 6).permute(0, 2, 1).reshape(6 * P, D)
+    return solve_dense(cam_from_world, inv_depth, free_poses, free_depths, Bm, gp.reshape(6 * P), Em, C[:D], gd[:D],
+                       lm, ep)
+
+
+def solve_dense(cam_from_world, inv_depth, free_poses, free_depths, Bm, g, Em, C, gd, lm: float, ep: float):
+    """`solve` on the system as matrices: Bm (6P, 6P), g (6P,), Em (6P, D) the pose-depth coupling, C (D,), gd (D,)
+    (pose variable v's rows 6v .. 6v + 5)."""
+    P, D = len(free_poses), len(free_depths)
     new_poses, new_depth = cam_from_world.clone(), inv_depth.clone()
     if D:
         C = C + lm * C + 1e-4
         Q = 1.0 / C
     if P:
-        Bm = B.view(P, P, 6, 6).permute(0, 2, 1, 3).reshape(6 * P, 6 * P)
-        g = gp.reshape(6 * P)
         if D:
-            Em = Ep.view(P, D, 6).permute(0, 2, 1).reshape(6 * P, D)
             S = Bm - (Em * Q) @ Em.T
             y = g - Em @ (Q * gd)
         else:
             S, y = Bm, g
         S = S + torch.diag(lm * torch.diagonal(S) + ep)
-        try:
-            L = torch.linalg.cholesky(S)
+        L, info = torch.linalg.cholesky_ex(S)
+        if int(info) == 0:
             dx = torch.cholesky_solve(y[:, None], L)[:, 0]
-        except RuntimeError:  # not positive definite (degenerate window): a least-squares step instead
+        else:  # not positive definite (degenerate window): a least-squares step instead
             dx = torch.linalg.lstsq(S, y[:, None]).solution[:, 0]
         new_poses[free_poses] = se3_exp(dx.view(P, 6)) @ cam_from_world[free_poses]
         if D:
@@ -135,7 +142,7 @@ def solve(cam_from_world, inv_depth, free_poses, free_depths, B, gp, Ep, C, gd, 
 
 def _edge_system(problem: BAProblem, pair: torch.Tensor, pair_j_from_i: torch.Tensor, AdT: torch.Tensor,
                  inv_depth: torch.Tensor, huber: float):
-    """The per-edge work of a step in torch (what `bundle_adjustment_edges.cpp` does in one pass): Hjj (F*F, 6, 6)
+    """The per-edge work of a step in torch (what `bundle_adjustment_edges.cpp`'s `edge_system` does): Hjj (F*F, 6, 6)
     and gj (F*F, 6) summed per pair p = j * F + i; per edge Ji^T W Jd, Jj^T W Jd (E, 6), Jd^T W Jd, Jd^T W r (E,);
     the cost sum(w r^2)."""
     r, w, Jj, Jd = _edge_terms(problem, pair_j_from_i[pair], inv_depth, huber)
@@ -177,6 +184,12 @@ class SystemLayout:
     m_j: torch.Tensor
     coupling_rows: torch.Tensor
     """rows of Ep (P*D) for [ei[m_i], ej[m_j]]"""
+    pair_vi: torch.Tensor
+    """(F*F,) the pose variable of each pair's frame i (-1: fixed), for the C++ `reduced_system`"""
+    pair_vj: torch.Tensor
+    """(F*F,) the same for frame j"""
+    edge_vk: torch.Tensor
+    """(E,) the depth variable of each edge's patch (-1: fixed)"""
 
 
 def system_layout(problem: BAProblem, F: int) -> SystemLayout:
@@ -197,14 +210,15 @@ def system_layout(problem: BAProblem, F: int) -> SystemLayout:
     m_i, m_j = (evi >= 0) & mk, (evj >= 0) & mk
     coupling_rows = torch.cat([(evi * D + vk)[m_i], (evj * D + vk)[m_j]])
     return SystemLayout(k, j * F + i, free_poses, free_depths, pose_rows, mi, mj, both, grad_rows, vk, mk,
-                        m_i, m_j, coupling_rows)
+                        m_i, m_j, coupling_rows, vi, vj, vk)
 
 
 def gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch.Tensor,
                       lm: float = 1e-4, ep: float = 1.0, huber: float = 2.0, use_kernels: bool = True,
                       layout: SystemLayout | None = None):
     """One damped Gauss-Newton step. Returns the updated (cam_from_world, inv_depth) and the weighted cost before
-    the step. `use_kernels`: the per-edge work in C++ where it built (`native_kernels`), else in torch. `layout`:
+    the step. `use_kernels`: the system built in C++ where it built (`native_kernels`: the per-edge terms and their
+    assembly, one call), else in torch; the solve is torch's either way. `layout`:
     `system_layout(problem, F)`, computed here when not given."""
     F = cam_from_world.shape[0]
     dtype = cam_from_world.dtype
@@ -213,18 +227,20 @@ def gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_dept
     pair_j_from_i = pair_transforms(cam_from_world)  # [j * F + i]
     AdT = adjoint(pair_j_from_i).transpose(1, 2)  # (F*F, 6, 6)
     kernels = load_kernels() if use_kernels else None
-    if kernels is not None:  # the same terms, in one C++ pass
-        Hjj, gj, ei_e, ej_e, C_e, gd_e, cost = kernels.edge_system(
+    P, D = len(lay.free_poses), len(lay.free_depths)
+    if kernels is not None:  # the whole system in one C++ pass
+        Bm, g, Em, C, gd, cost = kernels.reduced_system(
             problem.uv[k], inv_depth[k], problem.target, problem.weight, pair, pair_j_from_i, AdT,
-            problem.intrinsics, float(huber), MIN_DEPTH)
-    else:
-        Hjj, gj, ei_e, ej_e, C_e, gd_e, cost = _edge_system(problem, pair, pair_j_from_i, AdT, inv_depth, huber)
+            problem.intrinsics, float(huber), MIN_DEPTH, lay.pair_vi, lay.pair_vj, lay.edge_vk, P, D)
+        new_poses, new_depth = solve_dense(cam_from_world, inv_depth, lay.free_poses, lay.free_depths, Bm, g, Em, C,
+                                           gd, lm, ep)
+        return new_poses, new_depth, cost
+    Hjj, gj, ei_e, ej_e, C_e, gd_e, cost = _edge_system(problem, pair, pair_j_from_i, AdT, inv_depth, huber)
     # Per pose pair: with Ji = -Jj Ad (Ad = Ad(j_from_i)), Hii = Ad^T Hjj Ad, Hij = -Ad^T Hjj, gi = -Ad^T gj.
     Hij = -(AdT @ Hjj)
     Hii = -(Hij @ AdT.transpose(1, 2))
     gi = -(AdT @ gj[..., None])[..., 0]
 
-    P, D = len(lay.free_poses), len(lay.free_depths)
     mi, mj, both = lay.mi, lay.mj, lay.both
     B = torch.zeros(P * P, 6, 6, dtype=dtype)
     B.index_add_(0, lay.pose_rows, torch.cat([Hii[mi], Hjj[mj], Hij[both], Hij[both].transpose(1, 2)]))

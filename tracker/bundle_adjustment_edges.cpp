@@ -1,6 +1,7 @@
-// Bundle adjustment's per-edge work in one pass: the residual, robust weight and closed-form Jacobians of every
+// Bundle adjustment's linear system in one pass: the residual, robust weight and closed-form Jacobians of every
 // edge (as `bundle_adjustment._edge_terms` and `projective.target_jacobians`), summed per pose pair, so that no
-// (E, 2, 6, 6) temporaries are formed. The torch code in bundle_adjustment.py is the reference this is tested against.
+// (E, 2, 6, 6) temporaries are formed (`edge_system`), then placed in the reduced pose / depth system
+// (`reduced_system`, exposed). The torch code in bundle_adjustment.py is the reference this is tested against.
 //
 // Shapes (float64 unless said otherwise):
 //   uv        [E, 2]  the patch centre of each edge in its source frame i (pixels)
@@ -160,9 +161,109 @@ torch::Tensor residual_norms(torch::Tensor uv, torch::Tensor inv_depth, torch::T
   return out;
 }
 
+
+// The whole reduced system of a step in one pass: the per-edge terms of `edge_system`, each placed where it lands
+// (as `bundle_adjustment.gauss_newton_step`'s torch assembly), and the pose-pair blocks from Hjj by the adjoint:
+// Hii = Ad^T Hjj Ad, Hij = -Ad^T Hjj, gi = -Ad^T gj.
+//   pair_vi, pair_vj [NP] int64: the pose variable of each pair's frames i and j, -1 where fixed
+//   edge_vk [E] int64: the depth variable of each edge's patch, -1 where fixed
+// Outputs: B [6P, 6P], g [6P], Em [6P, D] (pose-depth coupling), C [D], gd [D], cost [].
+std::vector<torch::Tensor> reduced_system(torch::Tensor uv, torch::Tensor inv_depth, torch::Tensor target,
+                                          torch::Tensor weight, torch::Tensor pair, torch::Tensor j_from_i,
+                                          torch::Tensor adT, torch::Tensor intrinsics, double huber,
+                                          double min_depth, torch::Tensor pair_vi, torch::Tensor pair_vj,
+                                          torch::Tensor edge_vk, int64_t P, int64_t D) {
+  TORCH_CHECK(pair_vi.dtype() == torch::kInt64 && pair_vj.dtype() == torch::kInt64 &&
+                  edge_vk.dtype() == torch::kInt64, "reduced_system: int64 variable indices");
+  pair_vi = pair_vi.contiguous();
+  pair_vj = pair_vj.contiguous();
+  edge_vk = edge_vk.contiguous();
+  pair = pair.contiguous();
+  adT = adT.contiguous();
+  auto terms = edge_system(uv, inv_depth, target, weight, pair, j_from_i, adT, intrinsics, huber, min_depth);
+  const int64_t E = uv.size(0), NP = j_from_i.size(0);
+  TORCH_CHECK(pair_vi.size(0) == NP && pair_vj.size(0) == NP && edge_vk.size(0) == E,
+              "reduced_system: index sizes do not match");
+  auto options = uv.options();
+  auto B = torch::zeros({6 * P, 6 * P}, options);
+  auto g = torch::zeros({6 * P}, options);
+  auto Em = torch::zeros({6 * P, D}, options);
+  auto C = torch::zeros({D}, options);
+  auto gd = torch::zeros({D}, options);
+  const double* H = terms[0].data_ptr<double>();
+  const double* gj = terms[1].data_ptr<double>();
+  const double* ei = terms[2].data_ptr<double>();
+  const double* ej = terms[3].data_ptr<double>();
+  const double* Ce = terms[4].data_ptr<double>();
+  const double* gde = terms[5].data_ptr<double>();
+  const double* A = adT.data_ptr<double>();
+  const int64_t* pvi = pair_vi.data_ptr<int64_t>();
+  const int64_t* pvj = pair_vj.data_ptr<int64_t>();
+  const int64_t* pvk = edge_vk.data_ptr<int64_t>();
+  const int64_t* pp = pair.data_ptr<int64_t>();
+  double* pB = B.data_ptr<double>();
+  double* pg = g.data_ptr<double>();
+  double* pE = Em.data_ptr<double>();
+  double* pC = C.data_ptr<double>();
+  double* pgd = gd.data_ptr<double>();
+  const int64_t n = 6 * P;
+  for (int64_t p = 0; p < NP; ++p) {
+    const int64_t vi = pvi[p], vj = pvj[p];
+    if (vi < 0 && vj < 0) continue;
+    TORCH_CHECK(vi < P && vj < P, "reduced_system: pose variable out of range");
+    const double* Hp = H + 36 * p;  // Hjj
+    const double* Ap = A + 36 * p;  // Ad^T
+    const double* gp = gj + 6 * p;
+    if (vj >= 0) {
+      for (int a = 0; a < 6; ++a) {
+        for (int b = 0; b < 6; ++b) pB[(6 * vj + a) * n + 6 * vj + b] += Hp[6 * a + b];
+        pg[6 * vj + a] += gp[a];
+      }
+    }
+    if (vi < 0) continue;
+    double Hij[36];  // -Ad^T Hjj
+    for (int a = 0; a < 6; ++a)
+      for (int b = 0; b < 6; ++b) {
+        double s = 0.0;
+        for (int c = 0; c < 6; ++c) s += Ap[6 * a + c] * Hp[6 * c + b];
+        Hij[6 * a + b] = -s;
+      }
+    for (int a = 0; a < 6; ++a) {
+      double s = 0.0;
+      for (int c = 0; c < 6; ++c) s += Ap[6 * a + c] * gp[c];
+      pg[6 * vi + a] -= s;
+      for (int b = 0; b < 6; ++b) {  // Hii = -Hij Ad = -(Hij)(Ad^T)^T
+        double h = 0.0;
+        for (int c = 0; c < 6; ++c) h += Hij[6 * a + c] * Ap[6 * b + c];
+        pB[(6 * vi + a) * n + 6 * vi + b] -= h;
+      }
+    }
+    if (vj >= 0) {
+      for (int a = 0; a < 6; ++a)
+        for (int b = 0; b < 6; ++b) {
+          pB[(6 * vi + a) * n + 6 * vj + b] += Hij[6 * a + b];
+          pB[(6 * vj + b) * n + 6 * vi + a] += Hij[6 * a + b];
+        }
+    }
+  }
+  for (int64_t e = 0; e < E; ++e) {
+    const int64_t vk = pvk[e];
+    if (vk < 0) continue;
+    TORCH_CHECK(vk < D, "reduced_system: depth variable out of range");
+    pC[vk] += Ce[e];
+    pgd[vk] += gde[e];
+    const int64_t vi = pvi[pp[e]], vj = pvj[pp[e]];
+    for (int a = 0; a < 6; ++a) {
+      if (vi >= 0) pE[(6 * vi + a) * D + vk] += ei[6 * e + a];
+      if (vj >= 0) pE[(6 * vj + a) * D + vk] += ej[6 * e + a];
+    }
+  }
+  return {B, g, Em, C, gd, terms[6]};
+}
+
 }  // namespace
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
-  m.def("edge_system", &edge_system, "Bundle adjustment's per-edge terms summed per pose pair (CPU, float64)");
+  m.def("reduced_system", &reduced_system, "Bundle adjustment's reduced pose / depth system of a step (CPU, float64)");
   m.def("residual_norms", &residual_norms, "Each edge's reprojection error in pixels (CPU, float64)");
 }

@@ -110,6 +110,29 @@ def test_pairwise_step_matches_the_per_edge_reference(use_kernels):
         assert (fast[0] - noisy).abs().max() > 1e-4 and (fast[1] - depth).abs().max() > 1e-3  # it moved
 
 
+@pytest.mark.parametrize("use_kernels", [True, False], ids=["cpp", "torch"])
+@pytest.mark.parametrize("free", ["poses only", "depths only"])
+def test_a_step_with_only_poses_or_only_depths_free_matches_the_reference(use_kernels, free):
+    """The reduced system's edge cases: no depth variable (the coupling block is empty) or no pose variable (the
+    depths alone, each on its own)."""
+    _skip_without_kernels(use_kernels)
+    from tracker.bundle_adjustment import gauss_newton_step
+    from tracker.bundle_adjustment_reference import gauss_newton_step_reference
+
+    K, poses, uv, inv_depth, patch_frame, edge_patch, edge_frame, target = _synthetic_problem(F=5, M=20, seed=6)
+    noisy, g = _perturbed(poses, seed=7)
+    depth = inv_depth * (1 + 0.1 * torch.randn(len(inv_depth), generator=g, dtype=torch.float64))
+    pose_free = torch.tensor([False, True, True, True, True]) if free == "poses only" else torch.zeros(5, dtype=torch.bool)
+    depth_free = torch.full((len(depth),), free == "depths only")
+    problem = BAProblem(K, uv, patch_frame, edge_patch, edge_frame, target, torch.ones_like(target), pose_free,
+                        depth_free)
+    fast = gauss_newton_step(problem, noisy, depth, use_kernels=use_kernels)
+    slow = gauss_newton_step_reference(problem, noisy, depth)
+    assert (fast[0] - slow[0]).abs().max() < 1e-10 and (fast[1] - slow[1]).abs().max() < 1e-10
+    moved = (fast[0] - noisy).abs().max() if free == "poses only" else (fast[1] - depth).abs().max()
+    assert moved > 1e-4
+
+
 def test_disabled_kernels_fall_back_to_torch(monkeypatch):
     monkeypatch.setattr(EXTENSION, "_state", {})
     monkeypatch.setenv(DISABLE_ENV, "torch")
