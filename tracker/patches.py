@@ -27,6 +27,22 @@ def texture_isotropy(gx: np.ndarray, gy: np.ndarray, window: int) -> np.ndarray:
     return (trace - root) / np.maximum(trace + root, 1e-6)
 
 
+def texture_isotropy_at(gx: np.ndarray, gy: np.ndarray, window: int, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """`texture_isotropy(gx, gy, window)[v, u]` at the (N,) integer points u, v only: the window sums from integral
+    images of the (reflect-padded, as OpenCV's box filter) structure tensor's entries instead of three full box
+    filters, whose values patch selection reads at a few hundred candidates."""
+    r = window // 2
+    sums = []
+    for a in (gx * gx, gy * gy, gx * gy):
+        padded = cv2.copyMakeBorder(a, r, r, r, r, cv2.BORDER_REFLECT_101)
+        I = cv2.integral(padded, sdepth=cv2.CV_64F)  # (H + 2r + 1, W + 2r + 1)
+        sums.append((I[v + window, u + window] - I[v, u + window] - I[v + window, u] + I[v, u]) / (window * window))
+    xx, yy, xy = sums
+    trace = xx + yy
+    root = np.sqrt(np.maximum((xx - yy) ** 2 + 4 * xy * xy, 0))
+    return (trace - root) / np.maximum(trace + root, 1e-6)
+
+
 def select_patches(grey: np.ndarray, count: int, rng: np.random.Generator, mode: str = "gradient",
                    margin: int = 8, min_isotropy: float = 0.0, window: int = 15) -> np.ndarray:
     """(H, W) float32 image -> (count, 2) float pixel centres (u, v), at least `margin` from the border.
@@ -41,7 +57,7 @@ def select_patches(grey: np.ndarray, count: int, rng: np.random.Generator, mode:
     if mode == "gradient":
         gx, gy = image_gradients(grey)
         score = cv2.GaussianBlur(gradient_magnitude(gx, gy), (3, 3), 0)[v, u]
-        aperture = (texture_isotropy(gx, gy, window)[v, u] < min_isotropy if min_isotropy > 0
+        aperture = (texture_isotropy_at(gx, gy, window, u, v) < min_isotropy if min_isotropy > 0
                     else np.zeros(len(u), bool))
         keep = np.lexsort((-score, aperture))[:count]  # textured candidates first, each group by gradient
         u, v = u[keep], v[keep]

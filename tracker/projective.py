@@ -23,14 +23,21 @@ def transfer(
     cam_from_world_i, cam_from_world_j: (E, 4, 4); uv: (E, 2) pixels in i; inv_depth: (E,); intrinsics: (4,).
     Returns uv_j (E, 2), the homogeneous point in j (E, 4) as (X, Y, Z, d), and j_from_i (E, 4, 4).
     """
-    fx, fy, cx, cy = intrinsics
     j_from_i = cam_from_world_j @ inverse(cam_from_world_i)
+    uv_j, point_j = reproject(j_from_i, uv, inv_depth, intrinsics)
+    return uv_j, point_j, j_from_i
+
+
+def reproject(j_from_i: torch.Tensor, uv: torch.Tensor, inv_depth: torch.Tensor, intrinsics: torch.Tensor):
+    """`transfer` given each point's j_from_i (E, 4, 4) (formed once per pair of frames by the caller): uv (E, 2)
+    pixels in i, inv_depth (E,) -> uv_j (E, 2) and the homogeneous point in j (E, 4) as (X, Y, Z, d)."""
+    fx, fy, cx, cy = intrinsics
     ray = torch.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy, torch.ones_like(uv[:, 0])], -1)
     P = (j_from_i[:, :3, :3] @ ray[..., None])[..., 0] + j_from_i[:, :3, 3] * inv_depth[:, None]
     Z = P[:, 2]
     Zs = torch.where(Z.abs() < 1e-6, torch.full_like(Z, 1e-6), Z)
     uv_j = torch.stack([fx * P[:, 0] / Zs + cx, fy * P[:, 1] / Zs + cy], -1)
-    return uv_j, torch.cat([P, inv_depth[:, None]], -1), j_from_i
+    return uv_j, torch.cat([P, inv_depth[:, None]], -1)
 
 
 def target_jacobians(point_j: torch.Tensor, t_ji: torch.Tensor, intrinsics: torch.Tensor):

@@ -20,7 +20,7 @@ from tracker.correspondence import CorrespondenceOperator, FrameImage, KLTOperat
 from tracker.events import KeyframeEvent, TrackingLost
 from tracker.lie import inverse, se3_exp, se3_log
 from tracker.patches import select_patches
-from tracker.projective import apply_homography, transfer
+from tracker.projective import apply_homography, reproject
 from tracker.trajectory_io import interpolate_world_from_cam
 from tracker.two_view import two_view_start
 
@@ -342,11 +342,11 @@ class Tracker:
         """(len(pairs), M, 2): the current reprojections of the patches of each pair's source slot into its target
         slot, in one batched transfer."""
         M = self.config.patches_per_frame
-        src = torch.tensor([a for a, _ in pairs]).repeat_interleave(M)
-        dst = torch.tensor([b for _, b in pairs]).repeat_interleave(M)
-        patch = torch.arange(M).repeat(len(pairs))
-        guess, _, _ = transfer(self.cam_from_world[src], self.cam_from_world[dst], self.uv[src, patch],
-                               self.inv_depth[src, patch], self.intrinsics)
+        src = torch.tensor([a for a, _ in pairs])
+        dst = torch.tensor([b for _, b in pairs])
+        j_from_i = self.cam_from_world[dst] @ inverse(self.cam_from_world[src])  # (P, 4, 4)
+        guess, _ = reproject(j_from_i.repeat_interleave(M, 0), self.uv[src].reshape(-1, 2),
+                             self.inv_depth[src].reshape(-1), self.intrinsics)
         return guess.numpy().reshape(len(pairs), M, 2)
 
     def _add_edges(self, new: int) -> int:
@@ -493,13 +493,11 @@ class Tracker:
         """DPVO's motion magnitude from slot i to j: half full flow, half translation-only flow, at 1/4 resolution."""
         uv = self.uv[i]
         m = len(uv)
-        Ti, Tj = self.cam_from_world[i].expand(m, 4, 4), self.cam_from_world[j].expand(m, 4, 4)
-        full, _, _ = transfer(Ti, Tj, uv, self.inv_depth[i], self.intrinsics)
-        j_from_i = Tj[0] @ inverse(Ti[:1])[0]
+        j_from_i = self.cam_from_world[j] @ inverse(self.cam_from_world[i][None])[0]
+        full, _ = reproject(j_from_i.expand(m, 4, 4), uv, self.inv_depth[i], self.intrinsics)
         t_only = torch.eye(4, dtype=torch.float64)
         t_only[:3, 3] = j_from_i[:3, 3]
-        trans, _, _ = transfer(torch.eye(4, dtype=torch.float64).expand(m, 4, 4), t_only.expand(m, 4, 4), uv,
-                               self.inv_depth[i], self.intrinsics)
+        trans, _ = reproject(t_only.expand(m, 4, 4), uv, self.inv_depth[i], self.intrinsics)
         flow = 0.5 * (full - uv).norm(dim=-1) + 0.5 * (trans - uv).norm(dim=-1)
         return float(flow[torch.isfinite(flow)].mean()) * 0.25
 

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from tracker.patches import image_gradients, select_patches, texture_isotropy
+from tracker.patches import image_gradients, select_patches, texture_isotropy, texture_isotropy_at
 
 
 def _stripes_and_blobs(h=120, w=160, seed=0):
@@ -43,3 +43,17 @@ def test_isotropy_falls_back_to_gradient_when_only_stripes_remain():
     picked = select_patches(image, 30, np.random.default_rng(2), "gradient", min_isotropy=0.05, window=15)
     assert len(picked) == 30
     assert np.isfinite(picked).all()
+
+
+def test_isotropy_at_points_matches_the_full_image_filter_to_the_border():
+    """The integral-image version at sampled points equals the box-filtered full image, also where the window
+    reaches past the border (OpenCV's reflected border) and for other window sizes."""
+    image = _stripes_and_blobs(seed=3)
+    gx, gy = image_gradients(image)
+    h, w = image.shape
+    rng = np.random.default_rng(4)
+    u = np.concatenate([rng.integers(0, w, 300), [0, w - 1, 0, w - 1]])
+    v = np.concatenate([rng.integers(0, h, 300), [0, 0, h - 1, h - 1]])
+    for window in (15, 7, 21):
+        full = texture_isotropy(gx, gy, window)[v, u]
+        assert np.abs(texture_isotropy_at(gx, gy, window, u, v) - full).max() < 1e-4
