@@ -27,17 +27,20 @@ class TrackerConfig:
     ratio below this only when too few others remain: edges and stripes (a striped carpet on 7-Scenes) let a patch
     slide along them, which biases the poses (ATE on the 7-Scenes frames 0.30 m without this, 0.05 m with it).
     0 turns it off."""
-    patch_lifetime: int = 18
+    patch_lifetime: int = 25
     """Patches of the last r frames connect to each new frame (r; DPVO 13, NeRF-VO 15). Lucas-Kanade is not run for
     patches whose start lies outside the new frame (`KLTOperator.outside_margin`), so older frames cost little once
-    they no longer see it, and while they do their edges hold the scale over longer baselines. 18 against 13 (tracker
-    seeds 0-6 on the 7-Scenes frames): 2.75 / 2.39 / 2.61 / 2.37 / 2.27 / 2.68 / 2.49 cm against 3.04 / 3.07 / 3.15 /
-    3.20 / 2.79 / 3.16 / 3.23 (mean 2.51 against 3.09), at up to 7 % fewer frames per second (alternated runs); the
-    synthetic rooms the same to the bit (their old keyframes have left the view); the KITTI snippet 4.72 / 7.22 / 9.19
-    against 4.67 / 7.03 / 6.98 cm (seeds 0-2). 15 / 16 / 20 gave 7-Scenes means of 2.77 / 2.64 / 2.54 cm (seeds 0-2),
-    21 2.49 against 18's 2.51 (seeds 0-6)."""
-    removal_window: int = 22
-    """Frames (keyframes) kept in the patch graph; older ones leave it with their final pose."""
+    they no longer see it, and while they do their edges hold the scale over longer baselines. With the removal
+    window 26 (below), 25 against 18 / 22 (session 19, tracker seeds 0-6 on the 7-Scenes frames, with the guided
+    measurement): 2.32 / 2.20 / 2.17 / 2.16 / 2.19 / 2.23 / 2.16 cm (mean 2.20) against 2.57 / 2.39 / 2.22 / 2.16 /
+    2.21 / 2.47 / 2.28 (mean 2.33), at 34-36 against 38-39 fps; 21 / 22: mean 2.27 (seed 0 2.41), 21 / 26: 2.25
+    (2.33), 27 / 28 (NeRF-VO's removal window): 2.20 (2.31). The synthetic rooms the same (tracker seeds 0-2; their
+    old keyframes have left the view); the KITTI snippet (`nerfvo-track ../shared/data/kitti-snippet-1 --gt
+    --tracker.seed S`) 5.09 / 6.99 / 8.82 against 4.72 / 7.22 / 9.19 cm (seeds 0-2). Session 15, without the guided
+    measurement: 18 against 13 2.51 against 3.09 (mean of seeds 0-6); 22 / 26 then 2.68 / 2.32 / 2.47 (seeds 0-2)."""
+    removal_window: int = 26
+    """Frames (keyframes) kept in the patch graph; older ones leave it with their final pose (DPVO 22, NeRF-VO 28;
+    26 for the patch lifetime of 25, see there)."""
     optimization_window: int = 10
     """Poses of the last frames that bundle adjustment optimises; older ones are fixed."""
     keyframe_index: int = 4
