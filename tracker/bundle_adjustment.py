@@ -178,7 +178,7 @@ class SystemLayout:
     grad_rows: torch.Tensor
     """rows of gp for [gi[mi], gj[mj]]"""
     vk: torch.Tensor
-    """(E,) the depth variable of each edge's patch, where free (mk)"""
+    """(E,) the depth variable of each edge's patch, -1 where fixed (mk: free)"""
     mk: torch.Tensor
     m_i: torch.Tensor
     m_j: torch.Tensor
@@ -188,8 +188,6 @@ class SystemLayout:
     """(F*F,) the pose variable of each pair's frame i (-1: fixed), for the C++ `reduced_system`"""
     pair_vj: torch.Tensor
     """(F*F,) the same for frame j"""
-    edge_vk: torch.Tensor
-    """(E,) the depth variable of each edge's patch (-1: fixed)"""
 
 
 def system_layout(problem: BAProblem, F: int) -> SystemLayout:
@@ -210,7 +208,7 @@ def system_layout(problem: BAProblem, F: int) -> SystemLayout:
     m_i, m_j = (evi >= 0) & mk, (evj >= 0) & mk
     coupling_rows = torch.cat([(evi * D + vk)[m_i], (evj * D + vk)[m_j]])
     return SystemLayout(k, j * F + i, free_poses, free_depths, pose_rows, mi, mj, both, grad_rows, vk, mk,
-                        m_i, m_j, coupling_rows, vi, vj, vk)
+                        m_i, m_j, coupling_rows, vi, vj)
 
 
 def gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch.Tensor,
@@ -231,7 +229,7 @@ def gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_dept
     if kernels is not None:  # the whole system in one C++ pass
         Bm, g, Em, C, gd, cost = kernels.reduced_system(
             problem.uv[k], inv_depth[k], problem.target, problem.weight, pair, pair_j_from_i, AdT,
-            problem.intrinsics, float(huber), MIN_DEPTH, lay.pair_vi, lay.pair_vj, lay.edge_vk, P, D)
+            problem.intrinsics, float(huber), MIN_DEPTH, lay.pair_vi, lay.pair_vj, lay.vk, P, D)
         new_poses, new_depth = solve_dense(cam_from_world, inv_depth, lay.free_poses, lay.free_depths, Bm, g, Em, C,
                                            gd, lm, ep)
         return new_poses, new_depth, cost

@@ -22,6 +22,11 @@ def texture_isotropy(gx: np.ndarray, gy: np.ndarray, window: int) -> np.ndarray:
     averaged over a window x window neighbourhood: 0 for an edge or stripes (the aperture problem: a patch there
     slides along them), 1 for texture that varies equally in every direction."""
     xx, yy, xy = (cv2.boxFilter(a, cv2.CV_32F, (window, window)) for a in (gx * gx, gy * gy, gx * gy))
+    return eigenvalue_ratio(xx, yy, xy)
+
+
+def eigenvalue_ratio(xx: np.ndarray, yy: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """The smaller over the larger eigenvalue of the symmetric 2x2 matrices [[xx, xy], [xy, yy]] (any equal shapes)."""
     trace = xx + yy
     root = np.sqrt(np.maximum((xx - yy) ** 2 + 4 * xy * xy, 0))
     return (trace - root) / np.maximum(trace + root, 1e-6)
@@ -37,10 +42,7 @@ def texture_isotropy_at(gx: np.ndarray, gy: np.ndarray, window: int, u: np.ndarr
         padded = cv2.copyMakeBorder(a, r, r, r, r, cv2.BORDER_REFLECT_101)
         I = cv2.integral(padded, sdepth=cv2.CV_64F)  # (H + 2r + 1, W + 2r + 1)
         sums.append((I[v + window, u + window] - I[v, u + window] - I[v + window, u] + I[v, u]) / (window * window))
-    xx, yy, xy = sums
-    trace = xx + yy
-    root = np.sqrt(np.maximum((xx - yy) ** 2 + 4 * xy * xy, 0))
-    return (trace - root) / np.maximum(trace + root, 1e-6)
+    return eigenvalue_ratio(*sums)
 
 
 def select_patches(grey: np.ndarray, count: int, rng: np.random.Generator, mode: str = "gradient",
