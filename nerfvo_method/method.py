@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from nerfstudio.cameras.camera_optimizers import CameraOptimizerConfig
 from nerfstudio.configs.base_config import ViewerConfig
 from nerfstudio.engine.optimizers import AdamOptimizerConfig
 from nerfstudio.engine.schedulers import ExponentialDecaySchedulerConfig
 from nerfstudio.plugins.types import MethodSpecification
 
+from nerfvo_method.camera_optimizer import NerfVOCameraOptimizerConfig
 from nerfvo_method.datamanager import NerfVODataManagerConfig
 from nerfvo_method.model import NerfVOModelConfig
 from nerfvo_method.pipeline import NerfVOPipelineConfig
@@ -36,7 +36,7 @@ def build_method() -> MethodSpecification:
                 # 1.05 (seed 1) without (README, pose refinement).
                 # Against a large error (`benchmarks/pose_refinement.py`: 1 cm and 0.2 degrees per axis) it corrects
                 # less (0.94 / 0.89 / 0.96 of the ATE left after 1000 iterations, 0.79 / 0.65 / 0.81 without).
-                camera_optimizer=CameraOptimizerConfig(mode="SE3", trans_l2_penalty=1e-2, rot_l2_penalty=1e-3),
+                camera_optimizer=NerfVOCameraOptimizerConfig(mode="SE3", trans_l2_penalty=1e-2, rot_l2_penalty=1e-3),
             ),
         ),
         optimizers={
