@@ -16,7 +16,6 @@ from typing import Optional, Type
 import torch
 from jaxtyping import Float
 from nerfstudio.cameras.camera_optimizers import CameraOptimizer, CameraOptimizerConfig
-from nerfstudio.cameras.lie_groups import exp_map_SE3, exp_map_SO3xR3
 from torch import Tensor
 
 
@@ -63,19 +62,24 @@ class NerfVOCameraOptimizer(CameraOptimizer):
         super().__init__(config, num_cameras, device, **kwargs)
         self._keyframe_poses: Optional[Tensor] = None
 
+    @property
+    def uses_keyframe_poses(self) -> bool:
+        """Whether the relative pull is on (only then does it need `set_keyframe_poses`)."""
+        on = self.config.relative_trans_penalty > 0 or self.config.relative_rot_penalty > 0
+        return on and self.config.mode != "off"
+
     def set_keyframe_poses(self, camera_to_world: Float[Tensor, "K 3 4"]) -> None:
         """The first K slots' uncorrected camera-to-world (NeRF frame), consecutive slots consecutive in time."""
         self._keyframe_poses = camera_to_world.detach()
 
     def get_loss_dict(self, loss_dict: dict) -> None:
         super().get_loss_dict(loss_dict)
-        weights = self.config.relative_trans_penalty, self.config.relative_rot_penalty
         poses = self._keyframe_poses
-        if self.config.mode == "off" or not any(w > 0 for w in weights) or poses is None or len(poses) < 2:
+        if not self.uses_keyframe_poses or poses is None or len(poses) < 2:
             return
-        tangent = self.pose_adjustment[: len(poses)]
-        correction = exp_map_SE3(tangent) if self.config.mode == "SE3" else exp_map_SO3xR3(tangent)
-        trans, rot = relative_pose_errors(correction, poses.to(tangent.device, tangent.dtype))
+        correction = self(torch.arange(len(poses), device=self.pose_adjustment.device))  # nerfstudio's exp map
+        trans, rot = relative_pose_errors(correction, poses.to(correction.device, correction.dtype))
         loss_dict["camera_opt_relative"] = (
-            weights[0] * trans.norm(dim=-1).sum() + weights[1] * rot.norm(dim=-1).sum()
+            self.config.relative_trans_penalty * trans.norm(dim=-1).sum()
+            + self.config.relative_rot_penalty * rot.norm(dim=-1).sum()
         ) / self.num_cameras

@@ -53,9 +53,9 @@ class NerfVOPipeline(VanillaPipeline):
         # The tracker's window moves on between iterations: only keyframes that left it are refined.
         self.model.set_trainable_cameras(self.datamanager.trainable_cameras())
         self.model.set_filled_slots(self.datamanager.store.count)
-        set_poses = getattr(self.model.camera_optimizer, "set_keyframe_poses", None)
-        if set_poses is not None:  # the relative pull compares consecutive keyframes' poses
-            set_poses(self.datamanager.keyframe_cameras().camera_to_worlds)
+        camera_optimizer = self.model.camera_optimizer
+        if getattr(camera_optimizer, "uses_keyframe_poses", False):  # the relative pull compares consecutive keyframes
+            camera_optimizer.set_keyframe_poses(self.datamanager.keyframe_cameras().camera_to_worlds)
         outputs, loss_dict, metrics_dict = super().get_train_loss_dict(step)
         self.last_loss = float(sum(loss.detach() for loss in loss_dict.values()))
         return outputs, loss_dict, metrics_dict
