@@ -8,8 +8,13 @@ A streamed run's refined trajectory varies from run to run (keyframes reach the 
 this one does not (the same figures to the bit when repeated), so mapper settings can be told apart on it. It
 measures the mapper from the tracker's actual errors but not the streaming schedule.
 
+With `--start ground-truth` the keyframes (and every frame the refined trajectory places on them) start at the
+sequence's ground truth carried into the tracker's world (by the Sim(3) that aligns the tracking trajectory to it,
+the first frame kept where the tracker has it), with the run's own images and priors: the refined ATE is then how far
+the map's own pose estimate moves off the exact poses, its precision, and the tracking column is 0.
+
     .venv/bin/python benchmarks/replay_refinement.py RUN_DIR [RUN_DIR ...] [--iterations 2000] [--seed 42]
-        [--out outputs/replay_refinement] [any further ns-train arguments]
+        [--start tracking|ground-truth] [--out outputs/replay_refinement] [any further ns-train arguments]
 
 RUN_DIR is a finished run's folder (beside its config.yml), e.g. `outputs/bench16/runs/<name>/nerfvo/run`; its
 sequence is read from its config.yml. Further arguments go to every `ns-train` call (and into the output folder's
@@ -41,6 +46,30 @@ def sequence_of(run_dir: Path) -> Path:
     return Path(config.pipeline.datamanager.dataparser.data)
 
 
+def ground_truth_in_tracker_world(tracked_world_from_cam: np.ndarray, gt_world_from_cam: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) the ground truth of the N tracked frames in the tracker's world and scale: carried by the inverse of
+    the Sim(3) that aligns the tracked positions to it, then moved rigidly so that the first frame sits where the
+    tracker has it (the mapper's gauge)."""
+    from nerfvo_method.eval.alignment import umeyama
+
+    gt_in_tracker = umeyama(tracked_world_from_cam[:, :3, 3], gt_world_from_cam[:, :3, 3]).inverse().poses(
+        gt_world_from_cam)
+    return tracked_world_from_cam[0] @ np.linalg.inv(gt_in_tracker[0]) @ gt_in_tracker
+
+
+def start_at_ground_truth(source: Path, stream) -> None:
+    """Rewrites a copied run's keyframe table and tracking trajectory with the ground truth (above)."""
+    from nerfvo_method.keyframe_files import read_pose_table, write_pose_table
+    from tracker.trajectory_io import read_tum, write_tum
+
+    timestamps, tracked = read_tum(source / "trajectory_tracking.txt")
+    exact = ground_truth_in_tracker_world(tracked, stream.gt_poses()[np.searchsorted(stream.timestamps, timestamps)])
+    frames, key_timestamps, _ = read_pose_table(source / "keyframes.txt")
+    write_pose_table(source / "keyframes.txt", frames, key_timestamps,
+                     exact[np.searchsorted(timestamps, key_timestamps)])
+    write_tum(source / "trajectory_tracking.txt", timestamps, exact)
+
+
 def run_one(run_dir: Path, args, extra: list[str]) -> dict:
     from dataparsers.detect import open_stream
     from nerfvo_method.eval.run import trajectory_scores
@@ -51,7 +80,11 @@ def run_one(run_dir: Path, args, extra: list[str]) -> dict:
         if not (run_dir / name).exists():
             raise SystemExit(f"{run_dir / name}: missing (RUN_DIR must be a finished nerfvo run's folder)")
     data = sequence_of(run_dir)
-    tag = hashlib.sha1(" ".join([str(run_dir.resolve()), str(args.iterations), str(args.seed), *extra])
+    stream = open_stream(data)
+    if args.start == "ground-truth" and not stream.has_gt_poses:
+        raise SystemExit(f"{data}: no ground-truth poses to start from")
+    tag = hashlib.sha1(" ".join([str(run_dir.resolve()), str(args.iterations), str(args.seed),
+                                 *(["start=ground-truth"] if args.start == "ground-truth" else []), *extra])
                        .encode()).hexdigest()[:8]
     work = args.out / f"{data.name}-{tag}"
     source = work / "keyframes_in"
@@ -61,13 +94,14 @@ def run_one(run_dir: Path, args, extra: list[str]) -> dict:
         source.mkdir(parents=True)
         for name in FILES:
             (shutil.copytree if (run_dir / name).is_dir() else shutil.copy2)(run_dir / name, source / name)
+        if args.start == "ground-truth":
+            start_at_ground_truth(source, stream)
         train = train_command(data, "replay", work / "runs", args.iterations, args.seed,
                               [PARSER + "run-dir", str(source), *extra])
         result = subprocess.run(train, capture_output=True, text=True)
         if result.returncode != 0:
             raise SystemExit(f"{run_dir}: ns-train failed:\n{result.stderr[-2000:]}")
-    stream = open_stream(data)
-    t_track, tracking = read_tum(run_dir / "trajectory_tracking.txt")
+    t_track, tracking = read_tum(source / "trajectory_tracking.txt")
     t_refined, refined = read_tum(replay / "trajectory_refined.txt")
     keyframes, _, _ = read_pose_table(run_dir / "keyframes.txt")
     if not np.array_equal(t_track, t_refined):
@@ -85,17 +119,21 @@ def main() -> None:
     parser.add_argument("runs", nargs="+", type=Path)
     parser.add_argument("--iterations", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=42, help="training seed (--machine.seed)")
+    parser.add_argument("--start", choices=["tracking", "ground-truth"], default="tracking",
+                        help="the keyframes' starting poses: the tracker's, or the ground truth in its world")
     parser.add_argument("--out", type=Path, default=REPO / "outputs" / "replay_refinement")
     args, extra = parser.parse_known_args()
     rows = ["| sequence | keyframes | ATE tracking (cm) | ATE refined (cm) | ratio | keyframes: tracking | refined |",
             "| --- | --- | --- | --- | --- | --- | --- |"]
     for run_dir in args.runs:
         r = run_one(run_dir, args, extra)
+        ratio = "-" if args.start == "ground-truth" else f"{r['refined_all'] / r['tracking_all']:.3f}"
         rows.append(f"| {r['sequence']} | {r['keyframes']} | {r['tracking_all']:.3f} | {r['refined_all']:.3f} | "
-                    f"{r['refined_all'] / r['tracking_all']:.3f} | {r['tracking_keyframes']:.3f} | "
+                    f"{ratio} | {r['tracking_keyframes']:.3f} | "
                     f"{r['refined_keyframes']:.3f} |")
         print(rows[-1], flush=True)
     print(f"\n{args.iterations} mapping iterations in replay, seed {args.seed}"
+          + (", from the ground-truth poses" if args.start == "ground-truth" else "")
           + (f"; ns-train {' '.join(extra)}" if extra else "") + "\n")
     print("\n".join(rows))
 
