@@ -3,17 +3,19 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional, Type
+from typing import List, Optional, Tuple, Type
 from unittest import mock
 
 import torch
 import torchmetrics.image.lpip
 from nerfstudio.cameras.rays import RayBundle
+from nerfstudio.engine.callbacks import TrainingCallback, TrainingCallbackAttributes, TrainingCallbackLocation
 from nerfstudio.field_components import mlp as nerfstudio_mlp
 from nerfstudio.fields import density_fields, nerfacto_field
 from nerfstudio.models import nerfacto
 from nerfstudio.models.nerfacto import NerfactoModel, NerfactoModelConfig
 
+from nerfvo_method.coarse_to_fine import LevelWeighting, alpha_at, field_hash_encoding
 from nerfvo_method.contraction import FastSceneContraction
 from nerfvo_method.field import NerfVOField
 from nerfvo_method.fused_mlp import CPUMLP
@@ -47,6 +49,11 @@ class NerfVOModelConfig(NerfactoModelConfig):
     with a prior normal first (nerfacto's orientation and predicted-normal losses too, where on, as means over those
     rays).
     0: every ray (the paper); None: the profile's (every ray on 'paper', 256 on 'cpu')."""
+    coarse_to_fine_iters: Tuple[int, int] = (0, 0)
+    """BARF's coarse-to-fine for the pose refinement (`coarse_to_fine.py`): the field's hash grid levels come in one
+    after the other from the first training iteration to the second; (0, 0): every level from the start (nerfacto)."""
+    coarse_to_fine_start_levels: float = 2.0
+    """How many of the field's hash grid levels are on until the coarse-to-fine span begins."""
     cpu_hash_encoding: bool = True
     """On the CPU, run the hash grids (field and proposal networks) with the C++ kernels of `nerfvo_method/hashgrid`
     and the scene contraction's L-inf norm as abs().amax(), instead of nerfstudio's torch code (same parameters,
@@ -95,6 +102,11 @@ class NerfVOModel(NerfactoModel):
         losses_on_normals = (self.config.normal_loss_mult, self.config.orientation_loss_mult,
                              self.config.pred_normal_loss_mult)
         self.field.density_normals_trained = self.config.predict_normals and any(m > 0 for m in losses_on_normals)
+        self.level_weighting: Optional[LevelWeighting] = None
+        begin, end = self.config.coarse_to_fine_iters
+        if end > begin:
+            self.level_weighting = LevelWeighting(field_hash_encoding(self.field))
+            self._set_coarse_to_fine(0)
         # Joint pose optimisation: one SE(3) correction per keyframe slot. Only keyframes out of the tracker's window
         # are refined (those inside take the tracker's updates) and never the first, the gauge. (nerfstudio's
         # `non_trainable_camera_indices` index the batch of requested cameras, not the cameras: with it, the first
@@ -105,6 +117,19 @@ class NerfVOModel(NerfactoModel):
         adjustment = getattr(self.camera_optimizer, "pose_adjustment", None)
         if adjustment is not None:
             adjustment.register_hook(self._mask_pose_gradient)
+
+    def _set_coarse_to_fine(self, step: int) -> None:
+        weighting = self.level_weighting
+        weighting.set_alpha(alpha_at(step, self.config.coarse_to_fine_iters, weighting.num_levels,
+                                     self.config.coarse_to_fine_start_levels))
+
+    def get_training_callbacks(self, training_callback_attributes: TrainingCallbackAttributes
+                               ) -> List[TrainingCallback]:
+        callbacks = super().get_training_callbacks(training_callback_attributes)
+        if self.level_weighting is not None:
+            callbacks.append(TrainingCallback(where_to_run=[TrainingCallbackLocation.BEFORE_TRAIN_ITERATION],
+                                              update_every_num_iters=1, func=self._set_coarse_to_fine))
+        return callbacks
 
     def _mask_pose_gradient(self, grad):
         """The gradient of the pose corrections with the frozen slots' rows zeroed."""
