@@ -38,7 +38,7 @@ def alpha_at(step: int, span: Tuple[int, int], num_levels: int, start_levels: fl
 
 class LevelWeighting:
     """A forward hook that multiplies a hash encoding's output, (..., num_levels * features_per_level), by per-level
-    weights; it leaves the output alone while every weight is 1 (after the span, and before the first `set`)."""
+    weights; it leaves the output alone while every weight is 1 (after the span, and before the first `set_alpha`)."""
 
     def __init__(self, encoding: nn.Module) -> None:
         self.num_levels = int(encoding.num_levels)
