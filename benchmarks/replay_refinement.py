@@ -13,6 +13,9 @@ sequence's ground truth carried into the tracker's world (by the Sim(3) that ali
 the first frame kept where the tracker has it), with the run's own images and priors: the refined ATE is then how far
 the map's own pose estimate moves off the exact poses, its precision, and the tracking column is 0.
 
+The last two columns split each trajectory's aligned error over every frame by time scale (`--split-sigma` frames,
+`nerfvo_method.eval.error_split`): a smooth part (drift) and the rest (jitter), each an RMS in cm.
+
     .venv/bin/python benchmarks/replay_refinement.py RUN_DIR [RUN_DIR ...] [--iterations 2000] [--seed 42]
         [--start tracking|ground-truth] [--out outputs/replay_refinement] [any further ns-train arguments]
 
@@ -72,6 +75,7 @@ def start_at_ground_truth(source: Path, stream) -> None:
 
 def run_one(run_dir: Path, args, extra: list[str]) -> dict:
     from dataparsers.detect import open_stream
+    from nerfvo_method.eval.error_split import split_position_error
     from nerfvo_method.eval.run import trajectory_scores
     from nerfvo_method.keyframe_files import read_pose_table
     from tracker.trajectory_io import read_tum
@@ -109,9 +113,21 @@ def run_one(run_dir: Path, args, extra: list[str]) -> dict:
                          f"{run_dir / 'trajectory_tracking.txt'}")
     frames = np.searchsorted(stream.timestamps, t_track)
     rows = np.flatnonzero(np.isin(frames, keyframes))
-    scores = trajectory_scores(stream.gt_poses()[frames], tracking, refined, rows, refined[rows])
+    gt = stream.gt_poses()[frames]
+    scores = trajectory_scores(gt, tracking, refined, rows, refined[rows])
+    split = {}
+    if np.isfinite(gt).all():  # the split low-passes the error over consecutive frames: every frame needs its pose
+        for name, trajectory in (("tracking", tracking), ("refined", refined)):
+            parts = split_position_error(trajectory, gt, args.split_sigma)
+            split |= {f"{name}_smooth": 100 * parts.smooth, f"{name}_rest": 100 * parts.rest}
     return {"sequence": data.name, "keyframes": len(rows),
-            **{name: 100 * score.rmse for name, score in scores.items()}}
+            **{name: 100 * score.rmse for name, score in scores.items()}, **split}
+
+
+def _split(result: dict, name: str) -> str:
+    if f"{name}_smooth" not in result:
+        return "-"
+    return f"{result[f'{name}_smooth']:.3f} / {result[f'{name}_rest']:.3f}"
 
 
 def main() -> None:
@@ -122,15 +138,18 @@ def main() -> None:
     parser.add_argument("--start", choices=["tracking", "ground-truth"], default="tracking",
                         help="the keyframes' starting poses: the tracker's, or the ground truth in its world")
     parser.add_argument("--out", type=Path, default=REPO / "outputs" / "replay_refinement")
+    parser.add_argument("--split-sigma", type=float, default=10.0,
+                        help="frames: the Gaussian that splits each aligned error into a smooth part and the rest")
     args, extra = parser.parse_known_args()
-    rows = ["| sequence | keyframes | ATE tracking (cm) | ATE refined (cm) | ratio | keyframes: tracking | refined |",
-            "| --- | --- | --- | --- | --- | --- | --- |"]
+    rows = ["| sequence | keyframes | ATE tracking (cm) | ATE refined (cm) | ratio | keyframes: tracking | refined "
+            "| smooth / rest: tracking | refined |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for run_dir in args.runs:
         r = run_one(run_dir, args, extra)
         ratio = "-" if args.start == "ground-truth" else f"{r['refined_all'] / r['tracking_all']:.3f}"
         rows.append(f"| {r['sequence']} | {r['keyframes']} | {r['tracking_all']:.3f} | {r['refined_all']:.3f} | "
                     f"{ratio} | {r['tracking_keyframes']:.3f} | "
-                    f"{r['refined_keyframes']:.3f} |")
+                    f"{r['refined_keyframes']:.3f} | {_split(r, 'tracking')} | {_split(r, 'refined')} |")
         print(rows[-1], flush=True)
     print(f"\n{args.iterations} mapping iterations in replay, seed {args.seed}"
           + (", from the ground-truth poses" if args.start == "ground-truth" else "")
