@@ -27,6 +27,9 @@ class SynthArgs:
     """Image height in pixels."""
     seed: int = 0
     """Seed of the room's layout, textures and camera path; the same seed gives the same sequence."""
+    supersample: int = 1
+    """n > 1 averages each pixel over n x n rays (a sensor's box filter: fine texture blends rather than aliases),
+    n^2 times the rendering time; 1 (the default, and every benchmark's data) casts one ray through each centre."""
 
 
 def main(args: SynthArgs) -> None:
@@ -36,10 +39,11 @@ def main(args: SynthArgs) -> None:
         task = progress.add_task("rendering", total=args.frames)
         generate_sequence(
             args.out, args.frames, args.width, args.height, args.seed,
-            progress=lambda done, total: progress.update(task, completed=done),
+            progress=lambda done, total: progress.update(task, completed=done), supersample=args.supersample,
         )
     console.print(
-        f"wrote {args.frames} frames of {args.width}x{args.height} (seed {args.seed}) to {args.out} "
+        f"wrote {args.frames} frames of {args.width}x{args.height} (seed {args.seed}"
+        f"{f', {args.supersample}x{args.supersample} rays a pixel' if args.supersample > 1 else ''}) to {args.out} "
         f"in {time.perf_counter() - start:.1f} s"
     )
 

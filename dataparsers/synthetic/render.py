@@ -15,11 +15,12 @@ def default_camera(width: int, height: int) -> Intrinsics:
     return Intrinsics(width, height, f, f, (width - 1) / 2.0, (height - 1) / 2.0)
 
 
-def ray_directions_cam(camera: Intrinsics) -> np.ndarray:
-    """(H*W, 3) unnormalised ray directions with z = 1, OpenCV axes, row-major pixel order."""
+def ray_directions_cam(camera: Intrinsics, offset: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """(H*W, 3) unnormalised ray directions with z = 1, OpenCV axes, row-major pixel order, through each pixel's
+    centre moved by `offset` (du, dv) pixels."""
     v, u = np.mgrid[0 : camera.height, 0 : camera.width].astype(np.float64)
-    x = (u - camera.cx) / camera.fx
-    y = (v - camera.cy) / camera.fy
+    x = (u + offset[0] - camera.cx) / camera.fx
+    y = (v + offset[1] - camera.cy) / camera.fy
     return np.stack([x, y, np.ones_like(x)], -1).reshape(-1, 3)
 
 
@@ -35,13 +36,13 @@ def make_intersector(mesh: trimesh.Trimesh):
         return RayMeshIntersector(mesh)
 
 
-def cast_depth(intersector, world_from_cam: np.ndarray, camera: Intrinsics):
-    """Casts one ray per pixel.
+def cast_depth(intersector, world_from_cam: np.ndarray, camera: Intrinsics, offset: tuple[float, float] = (0.0, 0.0)):
+    """Casts one ray per pixel (through its centre, moved by `offset` pixels).
 
     Returns z-depth (H, W) in metres (0 where nothing is hit), the hit points (N, 3), the hit triangle indices (N,)
     and the flat pixel indices (N,) of the hits.
     """
-    dirs_cam = ray_directions_cam(camera)
+    dirs_cam = ray_directions_cam(camera, offset)
     rot, centre = world_from_cam[:3, :3], world_from_cam[:3, 3]
     dirs_world = dirs_cam @ rot.T
     norms = np.linalg.norm(dirs_world, axis=1, keepdims=True)
@@ -55,9 +56,33 @@ def cast_depth(intersector, world_from_cam: np.ndarray, camera: Intrinsics):
     return depth.reshape(camera.height, camera.width), locations, index_tri, index_ray
 
 
-def render_frame(scene: RoomScene, intersector, world_from_cam: np.ndarray, camera: Intrinsics):
-    """Renders colour (H, W, 3) uint8 RGB and z-depth (H, W) float metres."""
+def render_frame(scene: RoomScene, intersector, world_from_cam: np.ndarray, camera: Intrinsics, supersample: int = 1):
+    """Renders colour (H, W, 3) uint8 RGB and z-depth (H, W) float metres at the pixel centres.
+
+    `supersample` n > 1 averages each pixel's colour over n x n rays on a regular grid across the pixel (a box
+    filter, as a sensor integrates over its pixel's area) rather than taking the one ray through its centre, so that
+    texture and edges finer than a pixel blend rather than alias (the one-ray image's fine texture crawls from
+    view to view)."""
+    if supersample < 1:
+        raise ValueError(f"supersample must be at least 1, got {supersample}")
     depth, points, tri, ray = cast_depth(intersector, world_from_cam, camera)
+    if supersample == 1:
+        colour = _shade(scene, world_from_cam, camera, points, tri, ray)
+    else:
+        grid = (np.arange(supersample) + 0.5) / supersample - 0.5  # sub-pixel offsets, (n,)
+        colour = np.zeros((camera.height * camera.width, 3), np.float64)
+        for dv in grid:
+            for du in grid:
+                _, points, tri, ray = cast_depth(intersector, world_from_cam, camera, (float(du), float(dv)))
+                colour += _shade(scene, world_from_cam, camera, points, tri, ray)
+        colour /= supersample**2
+    rgb = (np.clip(colour, 0, 1) * 255 + 0.5).astype(np.uint8).reshape(camera.height, camera.width, 3)
+    return rgb, depth
+
+
+def _shade(scene: RoomScene, world_from_cam: np.ndarray, camera: Intrinsics, points: np.ndarray, tri: np.ndarray,
+           ray: np.ndarray) -> np.ndarray:
+    """(H*W, 3) float32 colour of one ray per pixel from `cast_depth`'s hits (0 where none hits)."""
     normals = scene.mesh.face_normals[tri]
     view = points - world_from_cam[:3, 3]
     flip = np.einsum("ij,ij->i", normals, view) > 0
@@ -69,8 +94,7 @@ def render_frame(scene: RoomScene, intersector, world_from_cam: np.ndarray, came
     shade = 0.35 + 0.75 * lambert / (1.0 + 0.08 * dist**2)
     colour = np.zeros((camera.height * camera.width, 3), np.float32)
     colour[ray] = albedo * shade
-    rgb = (np.clip(colour, 0, 1) * 255 + 0.5).astype(np.uint8).reshape(camera.height, camera.width, 3)
-    return rgb, depth
+    return colour
 
 
 def look_at_world_from_cam(position: np.ndarray, target: np.ndarray, roll: float = 0.0) -> np.ndarray:

@@ -16,15 +16,18 @@ DEPTH_SCALE = 6553.5
 
 
 def generate_sequence(
-    out: Path, num_frames: int = 300, width: int = 320, height: int = 240, seed: int = 0, progress=None
+    out: Path, num_frames: int = 300, width: int = 320, height: int = 240, seed: int = 0, progress=None,
+    supersample: int = 1,
 ) -> Path:
-    """Renders `num_frames` frames to `out` and returns it.
+    """Renders `num_frames` frames to `out` and returns it (`supersample`: `render_frame`'s n x n rays a pixel).
 
     Layout: results/frame%06d.jpg, results/depth%06d.png (uint16, scale 6553.5), traj.txt (camera-to-world 4x4
     row-major per line, OpenCV axes), cam.json (width height fx fy cx cy depth_scale), mesh.ply (ground truth).
     """
     if num_frames < 1 or width < 8 or height < 8:
         raise ValueError(f"need at least one frame of 8x8 pixels, got {num_frames} frames of {width}x{height}")
+    if supersample < 1:
+        raise ValueError(f"supersample must be at least 1, got {supersample}")
     out = Path(out)
     results = out / "results"
     results.mkdir(parents=True, exist_ok=True)
@@ -33,7 +36,7 @@ def generate_sequence(
     intersector = make_intersector(scene.mesh)
     poses = handheld_path(num_frames, seed)
     for i, world_from_cam in enumerate(poses):
-        rgb, depth = render_frame(scene, intersector, world_from_cam, camera)
+        rgb, depth = render_frame(scene, intersector, world_from_cam, camera, supersample)
         cv2.imwrite(str(results / f"frame{i:06d}.jpg"), rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 95])
         depth_png = np.clip(depth * DEPTH_SCALE + 0.5, 0, 65535).astype(np.uint16)
         cv2.imwrite(str(results / f"depth{i:06d}.png"), depth_png)

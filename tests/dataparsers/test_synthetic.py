@@ -68,3 +68,29 @@ def test_path_moves_like_a_hand_held_camera():
     assert steps.max() < 0.05  # smooth: no jumps
     z = poses[:, :3, 3][:, 2]
     assert (z > 1.0).all() and (z < 1.8).all()  # stays at head height inside the room
+
+
+def test_supersampling_is_the_box_filter_of_a_finer_render():
+    """n x n rays a pixel through the sub-pixel grid are the rays of the camera at n times the resolution, so the
+    supersampled image is that finer image averaged over n x n blocks (to the uint8 rounding), and its depth the
+    one-ray depth."""
+    import pytest
+
+    from dataparsers.synthetic.render import render_frame
+    from dataparsers.synthetic.scene import build_room
+
+    scene = build_room(0)
+    intersector = make_intersector(scene.mesh)
+    world_from_cam = handheld_path(1, 0)[0]
+    coarse, fine = default_camera(32, 24), default_camera(128, 96)
+    rgb4, depth4 = render_frame(scene, intersector, world_from_cam, coarse, supersample=4)
+    rgb1, depth1 = render_frame(scene, intersector, world_from_cam, coarse)
+    big, _ = render_frame(scene, intersector, world_from_cam, fine)
+    blocks = big.astype(np.float64).reshape(24, 4, 32, 4, 3).mean(axis=(1, 3))
+    assert np.abs(rgb4.astype(np.float64) - blocks).max() <= 1.0
+    assert np.array_equal(depth4, depth1)
+    # At 32x24 the room's texture is far finer than a pixel: one ray a pixel aliases it, so it differs from the box
+    # filter by much more than the rounding.
+    assert np.abs(rgb1.astype(np.float64) - blocks).mean() > 3.0  # 4.8 grey levels on average here
+    with pytest.raises(ValueError, match="supersample"):
+        render_frame(scene, intersector, world_from_cam, coarse, supersample=0)
