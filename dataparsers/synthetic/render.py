@@ -71,10 +71,12 @@ def render_frame(scene: RoomScene, intersector, world_from_cam: np.ndarray, came
     else:
         grid = (np.arange(supersample) + 0.5) / supersample - 0.5  # sub-pixel offsets, (n,)
         colour = np.zeros((camera.height * camera.width, 3), np.float64)
+        centre = (points, tri, ray)  # an odd n's middle sub-ray is the centre ray, already cast for the depth
         for dv in grid:
             for du in grid:
-                _, points, tri, ray = cast_depth(intersector, world_from_cam, camera, (float(du), float(dv)))
-                colour += _shade(scene, world_from_cam, camera, points, tri, ray)
+                hits = centre if du == 0 and dv == 0 else cast_depth(intersector, world_from_cam, camera,
+                                                                      (float(du), float(dv)))[1:]
+                colour += _shade(scene, world_from_cam, camera, *hits)
         colour /= supersample**2
     rgb = (np.clip(colour, 0, 1) * 255 + 0.5).astype(np.uint8).reshape(camera.height, camera.width, 3)
     return rgb, depth

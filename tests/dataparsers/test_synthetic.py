@@ -4,10 +4,12 @@ import json
 
 import cv2
 import numpy as np
+import pytest
 import trimesh
 
 from dataparsers.stream import Intrinsics
-from dataparsers.synthetic.render import cast_depth, default_camera, handheld_path, make_intersector
+from dataparsers.synthetic.render import cast_depth, default_camera, handheld_path, make_intersector, render_frame
+from dataparsers.synthetic.scene import build_room
 from dataparsers.synthetic.writer import DEPTH_SCALE, generate_sequence
 
 
@@ -74,11 +76,6 @@ def test_supersampling_is_the_box_filter_of_a_finer_render():
     """n x n rays a pixel through the sub-pixel grid are the rays of the camera at n times the resolution, so the
     supersampled image is that finer image averaged over n x n blocks (to the uint8 rounding), and its depth the
     one-ray depth."""
-    import pytest
-
-    from dataparsers.synthetic.render import render_frame
-    from dataparsers.synthetic.scene import build_room
-
     scene = build_room(0)
     intersector = make_intersector(scene.mesh)
     world_from_cam = handheld_path(1, 0)[0]
