@@ -71,3 +71,54 @@ def test_the_optimizer_adds_the_relative_pull_and_its_gradient_undoes_a_local_ch
     losses = {}
     default.get_loss_dict(losses)
     assert set(losses) == {"camera_opt_regularizer"}
+
+
+def _compose_rigid_moves(increments: torch.Tensor, centres: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Slow reference for the chained corrections: keyframe k's rotation and centre after the world moves of slots
+    0..k applied one after the other, slot j's a rotation by its angles about centre j, then its shift."""
+    rotations, moved = [], []
+    for k in range(len(centres)):
+        rotation, centre = torch.eye(3), centres[k].clone()
+        for j in range(k + 1):
+            turn = exp_map_SE3(torch.cat([torch.zeros(3), increments[j, 3:]])[None])[0, :, :3]
+            rotation, centre = turn @ rotation, turn @ (centre - centres[j]) + centres[j] + increments[j, :3]
+        rotations.append(rotation)
+        moved.append(centre)
+    return torch.stack(rotations), torch.stack(moved)
+
+
+def test_chained_corrections_compose_the_rigid_moves_along_the_keyframes():
+    generator = torch.Generator().manual_seed(3)
+    cameras = _cameras(6, generator)
+    config = NerfVOCameraOptimizerConfig(mode="SE3", chained=True)
+    optimizer = config.setup(num_cameras=8, device="cpu")
+    optimizer.set_keyframe_poses(cameras)
+    increments = torch.randn(8, 6, generator=generator) * 1e-3
+    increments[0] = 0.0  # the gauge's increment stays zero (the model freezes it)
+    with torch.no_grad():
+        optimizer.pose_adjustment.copy_(increments)
+    correction = optimizer(torch.arange(6))
+    rotations, centres = _compose_rigid_moves(increments[:6], cameras[:, :, 3])
+    assert torch.allclose(correction[:, :, :3], rotations, atol=1e-5)  # second order in the 1e-3 angles
+    assert torch.allclose(cameras[:, :, 3] + correction[:, :, 3], centres, atol=1e-4)
+    assert correction[0].sub(torch.eye(3, 4)).abs().max() == 0  # the gauge is not moved
+    # one increment moves its keyframe and every later one rigidly: their relative poses do not change
+    single = torch.zeros(8, 6)
+    single[3] = torch.tensor([0.01, -0.02, 0.005, 0.002, -0.001, 0.003])
+    with torch.no_grad():
+        optimizer.pose_adjustment.copy_(single)
+    trans, rot = relative_pose_errors(optimizer(torch.arange(6)), cameras)
+    assert trans[[0, 1, 3, 4]].abs().max() < 1e-5 and rot[[0, 1, 3, 4]].abs().max() < 1e-5
+    assert trans[2].norm() > 1e-3  # the pair (2, 3) carries the whole move
+    # nerfstudio's pull acts on each keyframe's correction, so it grows with the keyframes the increment moves
+    losses: dict = {}
+    optimizer.get_loss_dict(losses)
+    tangent_norms = optimizer.tangents()[:, :3].norm(dim=-1)
+    assert tangent_norms[3:].min() > 0 and tangent_norms[:3].max() == 0
+    expected = tangent_norms.mean() * config.trans_l2_penalty + optimizer.tangents()[:, 3:].norm(dim=-1).mean() * (
+        config.rot_l2_penalty)
+    assert torch.allclose(losses["camera_opt_regularizer"], expected)
+    # a checkpoint carries the centres: a fresh optimizer loaded from it gives the same corrections at once
+    loaded = config.setup(num_cameras=8, device="cpu")
+    loaded.load_state_dict(optimizer.state_dict())
+    assert torch.equal(loaded(torch.arange(6)), optimizer(torch.arange(6)))
