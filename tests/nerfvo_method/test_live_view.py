@@ -65,7 +65,10 @@ def test_streamed_keyframes_appear_in_the_viewer(sequence40, tmp_path):
     config.viewer.quit_on_train_completion = True
     datamanager_config = config.pipeline.datamanager
     datamanager_config.dataparser.data = sequence40
-    datamanager_config.fps = 10  # a 10 Hz camera: the 40 frames stream in for about 4 s
+    # A 4 Hz camera: the 40 frames stream in for about 10 s, so that the trainer's set-up after the first keyframes
+    # (model, viewer) ends before the last keyframe arrives. At 10 Hz (4 s) a loaded CI machine once had every
+    # keyframe in before the first look at the scene.
+    datamanager_config.fps = 4
     config.save_config()
     datamanager_config.train_num_rays_per_batch = 256
     trainer = config.setup(local_rank=0, world_size=1)
