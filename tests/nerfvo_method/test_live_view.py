@@ -65,12 +65,18 @@ def test_streamed_keyframes_appear_in_the_viewer(sequence40, tmp_path):
     config.viewer.quit_on_train_completion = True
     datamanager_config = config.pipeline.datamanager
     datamanager_config.dataparser.data = sequence40
-    # A 4 Hz camera: the 40 frames stream in for about 10 s, so that the trainer's set-up after the first keyframes
-    # (model, viewer) ends before the last keyframe arrives. At 10 Hz (4 s) a loaded CI machine once had every
-    # keyframe in before the first look at the scene.
-    datamanager_config.fps = 4
+    # A 2 Hz camera: the 40 frames stream in for about 20 s, so that the trainer's set-up after the first keyframes
+    # (model, viewer) ends well before the last keyframe arrives. At 10 Hz (4 s) a clean-clone CI run had every
+    # keyframe in before the first look at the scene, its set-up taking 10 s.
+    datamanager_config.fps = 2
     config.save_config()
     datamanager_config.train_num_rays_per_batch = 256
+    # Both C++ extensions built and loaded before the tracker starts, so that a build (an outdated cache) does not
+    # fall inside the stream's time either (a rebuild took 60 s here and every keyframe came in meanwhile).
+    from nerfvo_method.hashgrid.extension import load_extension
+    from tracker.native_kernels import load_kernels
+
+    load_extension(), load_kernels()
     trainer = config.setup(local_rank=0, world_size=1)
     trainer.setup()
     server = trainer.viewer_state.viser_server
