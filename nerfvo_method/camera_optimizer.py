@@ -94,10 +94,12 @@ class NerfVOCameraOptimizer(CameraOptimizer):
 
     @property
     def chained(self) -> bool:
+        """Whether the parameters are chained increments (`NerfVOCameraOptimizerConfig.chained`)."""
         return self.config.chained and self.config.mode != "off"
 
     @property
     def relative_pull(self) -> bool:
+        """Whether the pull on consecutive keyframes' relative poses is on."""
         on = self.config.relative_trans_penalty > 0 or self.config.relative_rot_penalty > 0
         return on and self.config.mode != "off"
 

@@ -76,7 +76,8 @@ def test_streamed_keyframes_appear_in_the_viewer(sequence40, tmp_path):
     from nerfvo_method.hashgrid.extension import load_extension
     from tracker.native_kernels import load_kernels
 
-    load_extension(), load_kernels()
+    load_extension()
+    load_kernels()
     trainer = config.setup(local_rank=0, world_size=1)
     trainer.setup()
     server = trainer.viewer_state.viser_server
