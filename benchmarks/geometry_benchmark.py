@@ -19,8 +19,8 @@ import numpy as np
 
 from dataparsers.detect import open_stream
 from dataparsers.synthetic.writer import generate_sequence
-from nerfvo_method.geometry.normals import normals_from_depth
-from nerfvo_method.geometry.priors import KeyframeView, dense_prior
+from nerfvo_method.dense.normals import normals_from_depth
+from nerfvo_method.dense.priors import KeyframeView, dense_prior
 
 REPO = Path(__file__).resolve().parents[1]
 VARIANTS = [("mvs", "none"), ("mvs", "least-squares"), ("mvs", "gaussian"), ("sparse", "none"),

@@ -62,7 +62,7 @@ def ground_truth_in_tracker_world(tracked_world_from_cam: np.ndarray, gt_world_f
 
 def start_at_ground_truth(source: Path, stream) -> None:
     """Rewrites a copied run's keyframe table and tracking trajectory with the ground truth (above)."""
-    from nerfvo_method.keyframe_files import read_pose_table, write_pose_table
+    from nerfvo_method.frontend.keyframe_files import read_pose_table, write_pose_table
     from tracker.trajectory_io import read_tum, write_tum
 
     timestamps, tracked = read_tum(source / "trajectory_tracking.txt")
@@ -77,7 +77,7 @@ def run_one(run_dir: Path, args, extra: list[str]) -> dict:
     from dataparsers.detect import open_stream
     from nerfvo_method.eval.error_split import split_position_error
     from nerfvo_method.eval.run import trajectory_scores
-    from nerfvo_method.keyframe_files import read_pose_table
+    from nerfvo_method.frontend.keyframe_files import read_pose_table
     from tracker.trajectory_io import read_tum
 
     for name in FILES:

@@ -19,11 +19,11 @@ from nerfstudio.data.datamanagers.base_datamanager import VanillaDataManager, Va
 from nerfstudio.model_components.ray_generators import RayGenerator
 from nerfstudio.utils.rich_utils import CONSOLE
 
-from dataparsers.nerfstudio_dataparser import NerfVODataParserConfig, set_scene_transform
+from nerfvo_method.dataparser import NerfVODataParserConfig, set_scene_transform
 from dataparsers.stream import DataError
 from nerfvo_method.conventions import opencv_to_nerfstudio
 from nerfvo_method.dataset import FrameStreamDataset
-from nerfvo_method.keyframe_store import Keyframe, KeyframeStore, StoreClosed
+from nerfvo_method.frontend.keyframe_store import Keyframe, KeyframeStore, StoreClosed
 from nerfvo_method.scene_transform import SCENE_TRANSFORM, SceneTransform
 
 
@@ -33,6 +33,10 @@ class NerfVODataManagerConfig(VanillaDataManagerConfig):
 
     _target: Type = field(default_factory=lambda: NerfVODataManager)
     dataparser: NerfVODataParserConfig = field(default_factory=NerfVODataParserConfig)
+    train_num_rays_per_batch: int = 4096
+    """Rays per training batch (the paper's 4096)."""
+    eval_num_rays_per_batch: int = 4096
+    """Rays per evaluation batch."""
     min_keyframes: int = 3
     """Keyframes that must have arrived before training starts (the scene is centred and scaled from them)."""
     fps: Optional[float] = None
@@ -111,7 +115,7 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
         self.store.finish()
 
     def _start_frontend(self) -> None:
-        from nerfvo_method.frontend import Frontend, median_patch_depth
+        from nerfvo_method.frontend.relay import Frontend, median_patch_depth
 
         parser = self.dataparser.config
         meta = self.train_dataparser_outputs.metadata

@@ -8,7 +8,7 @@ viewer elements for the panel, both found by the viewer on the pipeline, and a t
 from __future__ import annotations
 
 import time
-from typing import TYPE_CHECKING, Optional
+from typing import Any, Optional, Protocol
 
 import cv2
 import numpy as np
@@ -16,10 +16,20 @@ import torch
 from nerfstudio.viewer.viewer_elements import ViewerControl, ViewerText
 
 from nerfvo_method.conventions import opencv_to_nerfstudio
-from nerfvo_method.geometry.normals import backproject_points
+from nerfvo_method.dense.normals import backproject_points
 
-if TYPE_CHECKING:
-    from nerfvo_method.pipeline import NerfVOPipeline
+
+
+class ViewedPipeline(Protocol):
+    """What the live view reads of the pipeline (`NerfVOPipeline` provides it)."""
+
+    datamanager: Any
+    last_loss: Optional[float]
+
+    @property
+    def streaming(self) -> bool: ...
+
+    def refined_world_from_cam(self) -> np.ndarray: ...
 
 VISER_SCALE = 10.0
 """nerfstudio's VISER_NERFSTUDIO_SCALE_RATIO: the viewer's scene is the NeRF's world times 10."""
@@ -44,7 +54,7 @@ class LiveView(torch.nn.Module):
     """An nn.Module only so that nerfstudio's viewer finds the control and panel elements on the pipeline (it
     looks through sub-modules); it holds no parameters."""
 
-    def __init__(self, pipeline: "NerfVOPipeline", min_interval_s: float = 0.5, thumbnail_height: int = 100):
+    def __init__(self, pipeline: ViewedPipeline, min_interval_s: float = 0.5, thumbnail_height: int = 100):
         super().__init__()
         self._pipeline = [pipeline]  # a list: not registered as a sub-module (no cycle)
         self.min_interval_s = min_interval_s

@@ -23,9 +23,8 @@ def build_method() -> MethodSpecification:
         max_num_iterations=8192,
         mixed_precision=True,
         pipeline=NerfVOPipelineConfig(
-            datamanager=NerfVODataManagerConfig(train_num_rays_per_batch=4096, eval_num_rays_per_batch=4096),
+            datamanager=NerfVODataManagerConfig(),
             model=NerfVOModelConfig(
-                eval_num_rays_per_chunk=1 << 15,
                 average_init_density=0.01,
                 # Joint optimisation of the keyframe poses: one SE(3) correction per keyframe on top of the tracker's
                 # pose, the first keyframe the gauge, with nerfstudio's pull of the corrections towards zero (1e-2 on

@@ -30,6 +30,8 @@ class NerfVOModelConfig(NerfactoModelConfig):
     CPU profile)."""
 
     _target: Type = field(default_factory=lambda: NerfVOModel)
+    eval_num_rays_per_chunk: int = 1 << 15
+    """Rays rendered at once in evaluation and export."""
     depth_loss_mult: float = 1e-3
     """Weight of the depth-KL (DS-NeRF) loss against the aligned dense depth."""
     depth_sigma: float = 1e-3

@@ -79,7 +79,7 @@ class NerfVOPipeline(VanillaPipeline):
         """(N,) timestamps and (N, 4, 4) camera-to-world in the tracker's world of every frame tracked so far: the
         refined keyframe poses (`refined_world_from_cam()` unless given), and each other frame placed on its nearest
         keyframe by its tracked relative pose (NaN where the source poses have gaps)."""
-        from nerfvo_method.trajectory import place_frames
+        from nerfvo_method.frontend.trajectory import place_frames
 
         timestamps, tracked = self.datamanager.tracked_every_frame()
         keyframes = self.datamanager.keyframe_positions()
@@ -90,7 +90,7 @@ class NerfVOPipeline(VanillaPipeline):
     def write_refined_trajectory(self, run_dir: Path) -> None:
         """`trajectory_refined.txt` (TUM, every frame tracked so far) and `keyframes_refined.txt` (the keyframe
         table at the refined poses) in the run directory."""
-        from nerfvo_method.keyframe_files import write_pose_table
+        from nerfvo_method.frontend.keyframe_files import write_pose_table
         from tracker.trajectory_io import write_tum
 
         if len(self.datamanager.tracked_every_frame()[0]) == 0:

@@ -26,29 +26,30 @@ def apply_cpu_profile(config: "TrainerConfig") -> None:
     median 2.47 m against 2.38 m ground truth, 41 % of pixels off by more than 10 cm, against 5.2 m and 87 % with the
     paper's values and far plane 4, and 131 m with far plane 1000.
 
-    A setting that differs from the method's default (given on the command line) is the user's and is kept; the
-    device (CPU) and full precision are not optional."""
-    from nerfvo_method.method import build_method
+    A setting that differs from its config class's default (the paper's value, given on the command line) is the
+    user's and is kept; the device (CPU) and full precision are not optional."""
+    from nerfstudio.configs.base_config import ViewerConfig
 
-    default = build_method().config
+    model_default = type(config.pipeline.model)()
+    datamanager_default = type(config.pipeline.datamanager)()
 
     def shrink(target, reference, **values) -> None:
         for name, value in values.items():
             if getattr(target, name) == getattr(reference, name):
                 setattr(target, name, value)
 
-    shrink(config.pipeline.model, default.pipeline.model, num_levels=8, log2_hashmap_size=15, max_res=1024,
+    shrink(config.pipeline.model, model_default, num_levels=8, log2_hashmap_size=15, max_res=1024,
            hidden_dim=32, hidden_dim_color=32, num_nerf_samples_per_ray=16, num_proposal_samples_per_ray=(32, 16),
            far_plane=4.0, depth_sigma=1e-2, depth_loss_mult=1e-2, eval_num_rays_per_chunk=4096)
     for args, reference in zip(config.pipeline.model.proposal_net_args_list,
-                               default.pipeline.model.proposal_net_args_list):
+                               model_default.proposal_net_args_list):
         if args.get("log2_hashmap_size") == reference.get("log2_hashmap_size"):
             args["log2_hashmap_size"] = min(args.get("log2_hashmap_size", 17), 15)
     if config.pipeline.model.normal_num_rays is None:
         config.pipeline.model.normal_num_rays = 256
-    shrink(config.pipeline.datamanager, default.pipeline.datamanager, train_num_rays_per_batch=1024,
+    shrink(config.pipeline.datamanager, datamanager_default, train_num_rays_per_batch=1024,
            eval_num_rays_per_batch=1024)
-    shrink(config.viewer, default.viewer, num_rays_per_chunk=4096)
+    shrink(config.viewer, ViewerConfig(), num_rays_per_chunk=4096)
     config.mixed_precision = False
     config.machine.device_type = "cpu"
 

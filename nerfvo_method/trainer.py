@@ -58,8 +58,8 @@ class NerfVOTrainer(Trainer):
     def train(self) -> None:
         """nerfstudio's training loop while the front end streams keyframes in. A front-end failure stops the run
         with its error and Ctrl-C stops it cleanly, each after saving a checkpoint and the trajectories so far."""
-        from nerfvo_method.frontend import FrontendError
-        from nerfvo_method.keyframe_store import StoreClosed
+        from nerfvo_method.frontend.relay import FrontendError
+        from nerfvo_method.frontend.keyframe_store import StoreClosed
 
         self._mapping_start = time.perf_counter()
         datamanager = self.pipeline.datamanager

@@ -101,7 +101,7 @@ def tsdf_fusion(colors: Sequence[np.ndarray], depths: Sequence[np.ndarray], view
 
 def _depth_bounds(depths, views, max_depth, stride: int = 4):
     """Bounding box of the depth maps' points in the world (every `stride`-th pixel), or (None, None)."""
-    from nerfvo_method.geometry.normals import backproject
+    from nerfvo_method.dense.normals import backproject
 
     points = []
     for depth, view in zip(depths, views):

@@ -52,7 +52,7 @@ def evenly_spaced(count: int, wanted: int) -> np.ndarray:
 
 def _z_from_distance(distance: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
     """Ray distance (unit ray directions, as nerfstudio renders) -> z-depth, for intrinsics fx fy cx cy."""
-    from nerfvo_method.geometry.normals import backproject
+    from nerfvo_method.dense.normals import backproject
 
     return distance / np.linalg.norm(backproject(np.ones_like(distance), intrinsics), axis=-1)
 
@@ -71,7 +71,7 @@ def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None
              options: Optional[EvalOptions] = None, console=None) -> dict:
     from nerfstudio.utils.eval_utils import eval_setup
 
-    from dataparsers.nerfstudio_dataparser import make_cameras
+    from nerfvo_method.dataparser import make_cameras
     from nerfvo_method.conventions import opencv_to_nerfstudio
 
     options = options or EvalOptions()

@@ -41,7 +41,7 @@ def test_scene_transform_round_trip_and_fits_the_cameras_in_the_unit_box():
 def test_frames_ride_on_the_refined_keyframes_either_side():
     from scipy.spatial.transform import Rotation
 
-    from nerfvo_method.trajectory import place_frames
+    from nerfvo_method.frontend.trajectory import place_frames
 
     rng = np.random.default_rng(0)
     tracked = np.tile(np.eye(4), (10, 1, 1))

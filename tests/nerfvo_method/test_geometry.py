@@ -3,9 +3,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from nerfvo_method.geometry.alignment import align, trim_outliers
-from nerfvo_method.geometry.normals import normals_from_depth
-from nerfvo_method.geometry.priors import KeyframeView, dense_prior
+from nerfvo_method.dense.alignment import align, trim_outliers
+from nerfvo_method.dense.normals import normals_from_depth
+from nerfvo_method.dense.priors import KeyframeView, dense_prior
 
 
 def _scene(seed=0, n=300):

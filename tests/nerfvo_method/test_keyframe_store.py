@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from nerfvo_method.geometry.stage import DenseStage, DenseStageConfig
-from nerfvo_method.keyframe_store import Keyframe, KeyframeStore, StoreClosed
+from nerfvo_method.dense.stage import DenseStage, DenseStageConfig
+from nerfvo_method.frontend.keyframe_store import Keyframe, KeyframeStore, StoreClosed
 from tracker.events import KeyframeEvent
 
 H, W = 6, 8
@@ -102,7 +102,7 @@ def test_a_failed_producer_wakes_the_waiting_reader():
 
 
 def test_a_prior_computed_again_replaces_the_old_one_in_the_buffers_that_rays_read():
-    from nerfvo_method.geometry.priors import DensePrior
+    from nerfvo_method.dense.priors import DensePrior
 
     def prior(depth: float) -> DensePrior:
         normal = np.zeros((H, W, 3), np.float32)

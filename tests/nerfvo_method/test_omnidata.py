@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from nerfvo_method.geometry.omnidata import DPTHybrid, OmnidataPredictor, load_network, read_state_dict
-from nerfvo_method.geometry.priors import KeyframeView, dense_prior
+from nerfvo_method.dense.omnidata import DPTHybrid, OmnidataPredictor, load_network, read_state_dict
+from nerfvo_method.dense.priors import KeyframeView, dense_prior
 
 OFFICIAL_KEYS = [  # names and shapes of the published DPT-Hybrid checkpoints
     ("pretrained.model.cls_token", (1, 1, 768)),

@@ -112,9 +112,9 @@ def test_a_run_directory_replays_into_the_same_store(sequence40, tmp_path):
 
 
 def test_a_frame_that_fails_mid_stream_stops_training_with_its_error(sequence40, tmp_path, monkeypatch):
-    from dataparsers.nerfstudio_dataparser import NerfVODataParserConfig
+    from nerfvo_method.dataparser import NerfVODataParserConfig
     from gated_stream import GatedStream
-    from nerfvo_method.frontend import FrontendError
+    from nerfvo_method.frontend.relay import FrontendError
     from tracker.trajectory_io import read_tum
 
     seq = tmp_path / "seq"

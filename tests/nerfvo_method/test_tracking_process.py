@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from nerfvo_method.tracking_process import ParentGone, sender
+from nerfvo_method.frontend.tracking_process import ParentGone, sender
 
 
 def test_sender_gives_up_on_a_full_queue_once_the_parent_is_gone():

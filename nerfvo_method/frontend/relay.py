@@ -23,9 +23,9 @@ from typing import Optional
 
 import numpy as np
 
-from nerfvo_method.geometry.stage import DenseStage
-from nerfvo_method.keyframe_files import KeyframeWriter
-from nerfvo_method.keyframe_store import Keyframe, KeyframeStore
+from nerfvo_method.dense.stage import DenseStage
+from nerfvo_method.frontend.keyframe_files import KeyframeWriter
+from nerfvo_method.frontend.keyframe_store import Keyframe, KeyframeStore
 from tracker.config import TrackerConfig
 from tracker.events import KeyframeEvent, TrackingLost
 from tracker.tracker import Trajectory
@@ -139,7 +139,7 @@ class Frontend:
         import multiprocessing as mp
         from dataclasses import replace
 
-        from nerfvo_method.tracking_process import TrackingFailed, TrajectorySnapshot, run_tracker
+        from nerfvo_method.frontend.tracking_process import TrackingFailed, TrajectorySnapshot, run_tracker
 
         context = mp.get_context("spawn")  # no fork of a process that holds torch's threads
         messages = context.Queue(maxsize=64)

@@ -8,9 +8,9 @@ from typing import Literal, Optional
 import cv2
 import numpy as np
 
-from nerfvo_method.geometry.alignment import align, trim_outliers
-from nerfvo_method.geometry.mvs import MVSConfig, plane_sweep
-from nerfvo_method.geometry.normals import normals_from_depth, stereo_normals
+from nerfvo_method.dense.alignment import align, trim_outliers
+from nerfvo_method.dense.mvs import MVSConfig, plane_sweep
+from nerfvo_method.dense.normals import normals_from_depth, stereo_normals
 from tracker.patches import patch_pixels
 
 Backend = Literal["mvs", "omnidata", "sparse", "ground-truth", "none"]

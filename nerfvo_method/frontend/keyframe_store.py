@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from jaxtyping import Bool, Float, Int
 
-from nerfvo_method.geometry.priors import DensePrior
+from nerfvo_method.dense.priors import DensePrior
 
 
 @dataclass(frozen=True)

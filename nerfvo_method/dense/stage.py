@@ -13,7 +13,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from nerfvo_method.geometry.priors import Backend, DensePrior, KeyframeView, dense_prior
+from nerfvo_method.dense.priors import Backend, DensePrior, KeyframeView, dense_prior
 from tracker.events import KeyframeEvent
 
 LOGGER = logging.getLogger("nerfvo.geometry")

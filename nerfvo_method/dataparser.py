@@ -17,7 +17,7 @@ from dataparsers.detect import open_stream
 from dataparsers.stream import DataError, FrameStream, Intrinsics
 from tracker.config import TrackerConfig
 from nerfvo_method.conventions import opencv_to_nerfstudio
-from nerfvo_method.keyframe_files import has_keyframes
+from nerfvo_method.frontend.keyframe_files import has_keyframes
 from nerfvo_method.scene_transform import SCENE_TRANSFORM, SceneTransform
 
 
@@ -111,7 +111,7 @@ class NerfVODataParser(DataParser):
 
     def make_dense_stage(self, stream: FrameStream):
         """The dense-geometry stage this configuration asks for (Omnidata's networks load with the first prior)."""
-        from nerfvo_method.geometry.stage import DenseStage, DenseStageConfig
+        from nerfvo_method.dense.stage import DenseStage, DenseStageConfig
 
         backend = self.backend()
         if backend in ("mvs", "sparse", "omnidata") and self.config.pose_source != "tracker":
@@ -137,7 +137,7 @@ class NerfVODataParser(DataParser):
 
     def _omnidata(self):
         """Omnidata's networks from the configured checkpoints (cached by OmnidataPredictor), or a DataError."""
-        from nerfvo_method.geometry.omnidata import OmnidataPredictor
+        from nerfvo_method.dense.omnidata import OmnidataPredictor
 
         self._check_omnidata()
         try:
@@ -192,7 +192,7 @@ class NerfVODataParser(DataParser):
 
     def _replay(self, stream: FrameStream):
         """The run's keyframes and scene transform, read once (both splits use them)."""
-        from nerfvo_method.keyframe_files import read_keyframes
+        from nerfvo_method.frontend.keyframe_files import read_keyframes
 
         if self._replayed is not None:
             return self._replayed

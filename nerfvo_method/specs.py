@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from nerfstudio.plugins.registry_dataparser import DataParserSpecification
 
-from dataparsers.nerfstudio_dataparser import NerfVODataParserConfig
+from nerfvo_method.dataparser import NerfVODataParserConfig
 
 
 def _spec(format: str, description: str) -> DataParserSpecification:
