@@ -20,7 +20,8 @@ import numpy as np
 from dataparsers.detect import open_stream
 from dataparsers.synthetic.writer import generate_sequence
 from nerfvo_method.dense.normals import normals_from_depth
-from nerfvo_method.dense.priors import KeyframeView, dense_prior
+from nerfvo_method.dense.registry import dense_prior
+from tracker.keyframe import Keyframe
 
 REPO = Path(__file__).resolve().parents[1]
 VARIANTS = [("mvs", "none"), ("mvs", "least-squares"), ("mvs", "gaussian"), ("sparse", "none"),
@@ -37,7 +38,7 @@ def evaluate(stream, every: int):
         uv = np.stack([rng.uniform(4, w - 5, 96), rng.uniform(4, h - 5, 96)], 1)
         d = depth[np.round(uv[:, 1]).astype(int), np.round(uv[:, 0]).astype(int)]
         ok = d > 0
-        return KeyframeView(stream.image(i), K, poses[i], uv[ok], d[ok])
+        return Keyframe(i, float(i), stream.image(i), K, poses[i], uv[ok], d[ok])
 
     results = {v: [] for v in VARIANTS}
     for k in range(20, len(stream) - 20, every):

@@ -29,20 +29,21 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks.colma
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 PARSER = "--pipeline.datamanager.dataparser."
+DENSE = "--pipeline.datamanager.dense."
 
 VARIANTS = {
     "nerfvo": [],
-    "no-dense-depth": [PARSER + "dense-prior", "sparse"],
+    "no-dense-depth": [DENSE + "backend", "sparse"],
     "no-normals": ["--pipeline.model.normal-loss-mult", "0"],
-    "align-none": [PARSER + "alignment", "none"],
-    "align-min-max": [PARSER + "alignment", "min-max"],
-    "align-least-squares": [PARSER + "alignment", "least-squares"],
-    "align-gaussian": [PARSER + "alignment", "gaussian"],
-    "align-gaussian-relaxed": [PARSER + "alignment", "gaussian-relaxed"],
-    "gt-depth-prior": [PARSER + "dense-prior", "ground-truth"],
-    "nerfacto-gt-poses": [PARSER + "pose-source", "ground-truth", PARSER + "dense-prior", "none",
+    "align-none": [DENSE + "alignment", "none"],
+    "align-min-max": [DENSE + "alignment", "min-max"],
+    "align-least-squares": [DENSE + "alignment", "least-squares"],
+    "align-gaussian": [DENSE + "alignment", "gaussian"],
+    "align-gaussian-relaxed": [DENSE + "alignment", "gaussian-relaxed"],
+    "gt-depth-prior": [DENSE + "backend", "ground-truth"],
+    "nerfacto-gt-poses": [PARSER + "pose-source", "ground-truth", DENSE + "backend", "none",
                           "--pipeline.model.depth-loss-mult", "0", "--pipeline.model.normal-loss-mult", "0"],
-    "colmap-nerfacto": [PARSER + "pose-source", "file", PARSER + "dense-prior", "none",
+    "colmap-nerfacto": [PARSER + "pose-source", "file", DENSE + "backend", "none",
                         "--pipeline.model.depth-loss-mult", "0", "--pipeline.model.normal-loss-mult", "0"],
 }
 

@@ -23,7 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.nerfvo_benchmark import PARSER, REPO, frame_size, resolve_sequence, train_command  # noqa: E402
+from benchmarks.nerfvo_benchmark import DENSE, PARSER, REPO, frame_size, resolve_sequence, train_command  # noqa: E402
 
 
 def perturbed_keyframes(gt_world_from_cam: np.ndarray, every: int, sigma_m: float, sigma_deg: float,
@@ -63,7 +63,7 @@ def run_one(data: Path, seed: int, args, extra: list[str]) -> tuple[float, float
     if not (run_dir / "trajectory_refined.txt").is_file():
         train = train_command(data, name, args.out / "runs", args.iterations, seed,
                               [PARSER + "pose-source", "file", PARSER + "poses-file", str(start),
-                               PARSER + "dense-prior", "none", *extra])
+                               DENSE + "backend", "none", *extra])
         result = subprocess.run(train, capture_output=True, text=True)
         if result.returncode != 0:
             raise SystemExit(f"{name}: ns-train failed:\n{result.stderr[-2000:]}")

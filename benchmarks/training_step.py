@@ -29,7 +29,7 @@ def make_step(data: Path, profile: str, rays: Optional[int] = None, cpu_hash_enc
         config.pipeline.datamanager.train_num_rays_per_batch = rays
     config.pipeline.model.cpu_hash_encoding = cpu_hash_encoding
     if priors:
-        config.pipeline.datamanager.dataparser.dense_prior = "ground-truth"
+        config.pipeline.datamanager.dense.backend = "ground-truth"
     if normal_num_rays is not None:
         config.pipeline.model.normal_num_rays = normal_num_rays
     if plain:

@@ -37,11 +37,8 @@ class NerfVOCameraOptimizerConfig(CameraOptimizerConfig):
     relative_rot_penalty: float = 0.0
     """The same for the relative rotation (radians); 0: off."""
     chained: bool = False
-    """Step in increments along the keyframes (slot order): keyframe k's correction is the composition of the rigid
-    moves of slots 1..k, each about its keyframe's centre, so one parameter moves the whole trajectory beyond it.
-    nerfstudio's pull still acts on each keyframe's resulting correction. A keyframe whose increment is frozen (those
-    in the tracker's window) still moves with the increments before it; the first, the gauge, has none before it.
-    Off: no setting tried made the refined trajectory better with it (README, Joint pose optimisation, session 27)."""
+    """Pose parameters as increments along the keyframes: keyframe k's correction composes the rigid moves of slots
+    1..k (nerfstudio's pull acts on the composed corrections)."""
 
 
 def chained_tangents(

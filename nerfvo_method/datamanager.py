@@ -19,12 +19,15 @@ from nerfstudio.data.datamanagers.base_datamanager import VanillaDataManager, Va
 from nerfstudio.model_components.ray_generators import RayGenerator
 from nerfstudio.utils.rich_utils import CONSOLE
 
-from nerfvo_method.dataparser import NerfVODataParserConfig, set_scene_transform
 from dataparsers.stream import DataError
+from nerfvo_method.dataparser import NerfVODataParserConfig, set_scene_transform
+from nerfvo_method.dense.stage import DenseStageConfig, make_dense_stage
 from nerfvo_method.conventions import opencv_to_nerfstudio
 from nerfvo_method.dataset import FrameStreamDataset
-from nerfvo_method.frontend.keyframe_store import Keyframe, KeyframeStore, StoreClosed
+from nerfvo_method.frontend.keyframe_store import KeyframeStore, StoreClosed
 from nerfvo_method.scene_transform import SCENE_TRANSFORM, SceneTransform
+from tracker.config import TrackerConfig
+from tracker.keyframe import Keyframe
 
 
 @dataclass
@@ -33,6 +36,11 @@ class NerfVODataManagerConfig(VanillaDataManagerConfig):
 
     _target: Type = field(default_factory=lambda: NerfVODataManager)
     dataparser: NerfVODataParserConfig = field(default_factory=NerfVODataParserConfig)
+    """The sequence, its frames and where the poses come from."""
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    """The tracker's settings (as for nerfvo-track)."""
+    dense: DenseStageConfig = field(default_factory=DenseStageConfig)
+    """The dense prior of each keyframe."""
     train_num_rays_per_batch: int = 4096
     """Rays per training batch (the paper's 4096)."""
     eval_num_rays_per_batch: int = 4096
@@ -89,6 +97,17 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
             raise DataError(f"{self.dataparser.config.run_dir}: no keyframes to load (the run never got any)")
         self._sync()
 
+    @property
+    def dense_backend(self) -> str:
+        """The dense prior's backend this run uses ('auto' resolved)."""
+        return self.config.dense.resolved(self.dataparser.config.fixed_poses).backend
+
+    def make_dense_stage(self, stream):
+        """The dense-geometry stage this configuration asks for (its backend's needs checked first)."""
+        parser = self.dataparser.config
+        return make_dense_stage(self.config.dense, stream, fixed_poses=parser.fixed_poses,
+                                metric_poses=parser.pose_source == "ground-truth")
+
     def setup_eval(self) -> None:
         self.eval_ray_generator = self.train_ray_generator
         self.fixed_indices_eval_dataloader = _StoreImages(self)
@@ -101,13 +120,13 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
 
         meta = self.train_dataparser_outputs.metadata
         stream = meta["frame_stream"]
-        stage = self.dataparser.make_dense_stage(stream)
+        stage = self.make_dense_stage(stream)
         poses = meta["world_from_cam"]
         intrinsics = stream.intrinsics.as_array()
         none = np.zeros((0, 2)), np.zeros(0)
         for k in meta["stream_indices"]:
-            stage.add(KeyframeEvent(k, stream.timestamps[k], stream.image(k), intrinsics, *none,
-                                    np.array([k]), poses[k][None]))
+            stage.add(KeyframeEvent(k, stream.timestamps[k], stream.image(k), intrinsics, poses[k], *none,
+                                    window_frame_indices=np.array([k]), window_world_from_cam=poses[k][None]))
         for k in stage.ready(final=True):
             event = stage.events[k]
             self.store.insert(Keyframe(k, event.timestamp, event.image, intrinsics, poses[k], *none, stage.prior(k)),
@@ -122,7 +141,10 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
         stream = meta["frame_stream"]
         run_dir = Path(parser.run_dir) if parser.run_dir is not None else Path(".")
         run_dir.mkdir(parents=True, exist_ok=True)
-        self.frontend = Frontend(stream, parser.tracker, self.dataparser.make_dense_stage(stream), self.store,
+        if len(stream) < self.config.tracker.init_frames:
+            raise DataError(f"{stream.root}: {len(stream)} frames, fewer than the tracker needs "
+                            f"({self.config.tracker.init_frames})")
+        self.frontend = Frontend(stream, self.config.tracker, self.make_dense_stage(stream), self.store,
                                  run_dir, fps=self.config.fps)
         self.frontend.start()
         CONSOLE.print(f"nerfvo: tracking {len(stream)} frames; training starts after {self.config.min_keyframes} "
@@ -188,7 +210,7 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
         sample = self.store.sample(num_rays, self._generator, slots).normals_first()
         indices = torch.stack([sample.slot, sample.y, sample.x], -1)
         batch = {"image": sample.rgb, "indices": indices}
-        if self.dataparser.backend() != "none":
+        if self.dense_backend != "none":
             normal = (self._nerf_rotation[sample.slot] @ sample.normal_cam[..., None])[..., 0]
             batch.update(prior_depth=(sample.depth * self.scene_transform.scale)[:, None],
                          prior_depth_mask=sample.depth_mask[:, None], prior_normal=normal,

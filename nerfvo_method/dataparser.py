@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Optional, Tuple, Type
+from typing import Literal, Optional, Type
 
 import numpy as np
 import torch
@@ -13,70 +13,39 @@ from nerfstudio.data.dataparsers.base_dataparser import DataParser, DataParserCo
 from nerfstudio.data.scene_box import SceneBox
 from nerfstudio.utils.rich_utils import CONSOLE
 
-from dataparsers.detect import open_stream
+from dataparsers.selection import FrameSelection
 from dataparsers.stream import DataError, FrameStream, Intrinsics
-from tracker.config import TrackerConfig
 from nerfvo_method.conventions import opencv_to_nerfstudio
 from nerfvo_method.frontend.keyframe_files import has_keyframes
 from nerfvo_method.scene_transform import SCENE_TRANSFORM, SceneTransform
 
 
 @dataclass
-class NerfVODataParserConfig(DataParserConfig):
+class NerfVODataParserConfig(FrameSelection, DataParserConfig):
     """Any sequence the project reads (format detected from the folder unless given)."""
 
     _target: Type = field(default_factory=lambda: NerfVODataParser)
     data: Path = Path()
     """Sequence folder (or video file)."""
-    format: Literal["auto", "replica", "tum", "scannet", "kitti", "7scenes", "images"] = "auto"
-    """Dataset layout; 'auto' detects it from the folder's contents."""
-    start: int = 0
-    """First frame (position in the sequence)."""
-    end: Optional[int] = None
-    """One past the last frame; None for all."""
-    stride: int = 1
-    """Take every stride-th frame."""
-    resize: Optional[Tuple[int, int]] = None
-    """Resize frames to (width, height); intrinsics are scaled accordingly."""
-    calibration: Optional[Path] = None
-    """Calibration file (fx fy cx cy [k1 k2 p1 p2 [k3]]) for an image folder or a video; by default calib.txt
-    beside the frames."""
     eval_every: int = 10
     """Every eval_every-th frame (keyframe) forms the evaluation split (a SLAM sequence has no held-out set)."""
     pose_source: Literal["tracker", "ground-truth", "file"] = "tracker"
-    """'tracker': the keyframes and poses of the project's tracker (never the dataset's ground truth);
-    'ground-truth': every frame at its ground-truth pose (an oracle, for upper bounds and tests); 'file': every frame
-    that --poses-file has a pose for, at that pose (another system's trajectory, e.g. COLMAP's)."""
+    """'tracker': the tracker's keyframes and poses; 'ground-truth': every frame at its ground-truth pose (an oracle);
+    'file': every frame that --poses-file has a pose for (another system's trajectory)."""
     poses_file: Optional[Path] = None
-    """TUM trajectory (timestamp tx ty tz qx qy qz qw per line, camera-to-world, OpenCV axes, any scale) for
-    --pose-source file; rows are matched to frames by timestamp (within 1 ms); frames without one are left out."""
+    """TUM trajectory (camera-to-world, OpenCV axes, any scale) for --pose-source file, matched to the frames by
+    timestamp (within 1 ms)."""
     run_dir: Optional[Path] = None
     """Where the tracking results are written (set by ns-train to the run's folder) and read back from on load."""
-    tracker: TrackerConfig = field(default_factory=TrackerConfig)
-    """Settings of the tracker."""
-    dense_prior: Literal["auto", "mvs", "omnidata", "sparse", "ground-truth", "none"] = "auto"
-    """Dense depth/normal prior per keyframe: 'mvs' (plane-sweep stereo with the neighbouring keyframes), 'omnidata'
-    (the paper's DPT-Hybrid networks; needs --omnidata-depth-checkpoint), 'sparse' (the patch depths alone),
-    'ground-truth' (the dataset's depth, an oracle), 'none'; 'auto': 'mvs' with the tracker's poses, 'none' with
-    fixed poses."""
-    omnidata_depth_checkpoint: Optional[Path] = None
-    """Omnidata's DPT-Hybrid depth checkpoint (omnidata_dpt_depth_v2.ckpt or omnidata_depth_dpt_hybrid.pth); never
-    downloaded."""
-    omnidata_normal_checkpoint: Optional[Path] = None
-    """Omnidata's DPT-Hybrid normal checkpoint; without it the normals come from the aligned depth."""
-    alignment: Optional[Literal["none", "min-max", "least-squares", "gaussian", "gaussian-relaxed"]] = None
-    """Alignment of the dense depth to the patch depths; None: the backend's default (mvs and sparse are at the
-    tracker's scale already, ground truth is scaled by least squares)."""
-    mvs_neighbours: int = 4
-    """Keyframes nearest in time that multi-view stereo matches against (of those far enough: mvs-min-baseline)."""
-    mvs_min_baseline: float = 0.0
-    """> 0: multi-view stereo matches only keyframes whose camera centre is at least this fraction of the keyframe's
-    median patch depth away, each also that far from the others chosen, and a prior computed before two such newer
-    keyframes had come is computed again once they have (0.02 gives the first keyframes far better priors, but the
-    pose refinement no gain: README, dense geometry). 0: the nearest in time, whatever their baseline."""
 
     def open(self) -> FrameStream:
-        return open_stream(self.data, self.format, self.start, self.end, self.stride, self.resize, self.calibration)
+        """The selected frames of `data`."""
+        return self.open_stream(self.data)
+
+    @property
+    def fixed_poses(self) -> bool:
+        """True where the poses are given (ground truth, a file) rather than tracked."""
+        return self.pose_source != "tracker"
 
 
 @dataclass
@@ -93,11 +62,6 @@ class NerfVODataParser(DataParser):
     _mode: Optional[str] = None
     _replayed: Optional[tuple] = None
 
-    def backend(self) -> str:
-        if self.config.dense_prior != "auto":
-            return self.config.dense_prior
-        return "mvs" if self.config.pose_source == "tracker" else "none"
-
     def mode(self) -> str:
         if self._mode is None:
             run_dir = self.config.run_dir
@@ -108,42 +72,6 @@ class NerfVODataParser(DataParser):
             else:
                 self._mode = "stream"
         return self._mode
-
-    def make_dense_stage(self, stream: FrameStream):
-        """The dense-geometry stage this configuration asks for (Omnidata's networks load with the first prior)."""
-        from nerfvo_method.dense.stage import DenseStage, DenseStageConfig
-
-        backend = self.backend()
-        if backend in ("mvs", "sparse", "omnidata") and self.config.pose_source != "tracker":
-            raise DataError(f"{stream.root}: the '{backend}' prior needs the tracker's patches (--pose-source tracker)")
-        if backend == "ground-truth" and not stream.has_gt_depth:
-            raise DataError(f"{stream.root}: no ground-truth depth for the 'ground-truth' prior")
-        if backend == "omnidata":
-            self._check_omnidata()
-        alignment = self.config.alignment
-        if backend == "ground-truth" and self.config.pose_source == "ground-truth":
-            alignment = alignment or "none"  # metric depth for metric poses
-        config = DenseStageConfig(backend=backend, alignment=alignment, neighbours=self.config.mvs_neighbours,
-                                   min_baseline=self.config.mvs_min_baseline)
-        return DenseStage(config, gt_depth=stream.gt_depth, omnidata=self._omnidata)
-
-    def _check_omnidata(self) -> None:
-        if self.config.omnidata_depth_checkpoint is None:
-            raise DataError("the 'omnidata' prior needs --pipeline.datamanager.dataparser.omnidata-depth-checkpoint "
-                            "(Omnidata's DPT-Hybrid depth weights; nothing is downloaded)")
-        for path in (self.config.omnidata_depth_checkpoint, self.config.omnidata_normal_checkpoint):
-            if path is not None and not Path(path).is_file():
-                raise DataError(f"{path}: Omnidata checkpoint not found")
-
-    def _omnidata(self):
-        """Omnidata's networks from the configured checkpoints (cached by OmnidataPredictor), or a DataError."""
-        from nerfvo_method.dense.omnidata import OmnidataPredictor
-
-        self._check_omnidata()
-        try:
-            return OmnidataPredictor(self.config.omnidata_depth_checkpoint, self.config.omnidata_normal_checkpoint)
-        except (FileNotFoundError, ValueError) as err:
-            raise DataError(str(err)) from None
 
     def _fixed_poses(self, stream: FrameStream):
         """(N, 4, 4) camera-to-world of every frame (NaN where there is none), the positions that have one, and the
@@ -234,9 +162,6 @@ class NerfVODataParser(DataParser):
             nerf_from_cam = opencv_to_nerfstudio(transform.poses_to_nerf(np.stack([k.world_from_cam for k in picked])))
             positions = [k.frame_index for k in picked]
         else:
-            if len(stream) < self.config.tracker.init_frames:
-                raise DataError(f"{stream.root}: {len(stream)} frames, fewer than the tracker needs "
-                                f"({self.config.tracker.init_frames})")
             # One camera per frame: the store's capacity; the datamanager moves them as keyframes arrive.
             nerf_from_cam = np.tile(np.eye(4), (len(stream), 1, 1))
             positions = list(range(len(stream)))

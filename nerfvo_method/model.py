@@ -47,23 +47,19 @@ class NerfVOModelConfig(NerfactoModelConfig):
     """nerfacto's predicted-normal loss (nerfacto: 1e-3), which trains a second MLP to predict the density-gradient
     normals. Not in NeRF-VO's loss; at 0 the MLP is not run and `pred_normals` are the density-gradient normals."""
     normal_num_rays: Optional[int] = None
-    """In training, the density-gradient normals (and the normal loss) of this many rays of each batch only, those
-    with a prior normal first (nerfacto's orientation and predicted-normal losses too, where on, as means over those
-    rays).
-    0: every ray (the paper); None: the profile's (every ray on 'paper', 256 on 'cpu')."""
+    """Density-gradient normals (and the normal losses) for this many rays of each training batch, those with a prior
+    normal first; 0: every ray (the paper); None: the profile's (every ray on 'paper', 256 on 'cpu')."""
     coarse_to_fine_iters: Tuple[int, int] = (0, 0)
     """BARF's coarse-to-fine for the pose refinement (`coarse_to_fine.py`): the field's hash grid levels come in one
     after the other from the first training iteration to the second; (0, 0): every level from the start (nerfacto)."""
     coarse_to_fine_start_levels: float = 2.0
     """How many of the field's hash grid levels are on until the coarse-to-fine span begins."""
     cpu_hash_encoding: bool = True
-    """On the CPU, run the hash grids (field and proposal networks) with the C++ kernels of `nerfvo_method/hashgrid`
-    and the scene contraction's L-inf norm as abs().amax(), instead of nerfstudio's torch code (same parameters,
-    outputs and gradients; the hash grids fall back to nerfstudio's code when the extension cannot build)."""
+    """On the CPU, run the hash grids with the C++ kernels (same parameters, outputs and gradients as nerfstudio's
+    torch code, which is the fallback)."""
     cpu_fused_mlp: bool = True
-    """On the CPU, when rendering without gradients (evaluation, viewer, export), run the MLPs' hidden layers as
-    oneDNN GEMMs with the bias and ReLU fused (same parameters and outputs; training, and any torch without oneDNN's
-    fused linear, use nerfstudio's code)."""
+    """On the CPU, render without gradients (evaluation, viewer, export) with the MLPs' layers as oneDNN GEMMs with
+    bias and ReLU fused (same outputs; training uses nerfstudio's code)."""
 
 
 def unshade_normals(shaded):

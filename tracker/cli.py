@@ -6,13 +6,14 @@ import logging
 import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Optional, Tuple
+from typing import Optional
 
 import numpy as np
 import tyro
 from rich.console import Console
 from rich.logging import RichHandler
 
+from dataparsers.selection import FrameSelection
 from tracker.config import TrackerConfig
 from tracker.run import track_stream
 from tracker.tracker import Trajectory
@@ -33,16 +34,10 @@ class TrackArgs:
     """Draw the trajectory (top view), against ground truth where the data has it, to this image."""
     gt: bool = False
     """Print the ATE RMSE (Sim(3)-aligned, evo) against the sequence's ground truth."""
-    format: str = "auto"
-    """Dataset layout; 'auto' detects it."""
-    calibration: Optional[Path] = None
-    """Calibration file for an image folder or video (default: calib.txt beside the frames)."""
-    start: int = 0
-    end: Optional[int] = None
-    stride: int = 1
-    resize: Optional[Tuple[int, int]] = None
-    """Resize frames to (width, height) before tracking."""
+    frames: tyro.conf.OmitArgPrefixes[FrameSelection] = field(default_factory=FrameSelection)
+    """Which frames are read (--format, --calibration, --start, --end, --stride, --resize)."""
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    """The tracker's settings."""
 
 
 def plot_trajectory(path: Path, trajectory: Trajectory, gt_world_from_cam: Optional[np.ndarray]) -> None:
@@ -76,11 +71,10 @@ def plot_trajectory(path: Path, trajectory: Trajectory, gt_world_from_cam: Optio
 
 
 def main(args: TrackArgs) -> int:
-    from dataparsers.detect import open_stream
     from dataparsers.stream import DataError
 
     try:
-        stream = open_stream(args.data, args.format, args.start, args.end, args.stride, args.resize, args.calibration)
+        stream = args.frames.open_stream(args.data)
     except DataError as err:
         print(f"nerfvo-track: {err}", file=sys.stderr)
         return 2

@@ -74,14 +74,11 @@ class KLTOperator:
     levels: int = 3
     forward_backward_px: float = 1.0
     outside_margin: float = 30.0
-    """Lucas-Kanade is not run for a patch whose start lies farther than this (pixels) outside the target image. On
-    the seed-0 benchmark room 34 % of all 518,000 starts lay over 16 px outside, and the share of them that came back
-    inside with a passing forward-backward check rounded to 0.0000 (of the starts just outside the border, 4 in
-    10,000)."""
+    """Lucas-Kanade is not run for a patch whose start lies farther than this (pixels) outside the target image
+    (such starts practically never come back inside with a passing check)."""
     backward_levels: int = 0
-    """Pyramid levels above the base image for the backward check, which starts at the patch centre itself. Each
-    OpenCV call builds both images' pyramids anew (0.49 of 0.91 ms for 96 points at 3 levels, 0.06 at none), so the
-    check at the base image alone makes tracking about a quarter faster (benchmark fps, README)."""
+    """Pyramid levels above the base image for the backward check, which starts at the patch centre itself (each
+    OpenCV call builds its pyramids anew, so 0 is about a quarter faster)."""
     guided_levels: Optional[int] = None
     """Pyramid levels above the base image for the forward tracks of a `guided` call (None: `levels`)."""
     highpass_sigma: float = 0.0

@@ -2,34 +2,26 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
 
+from tracker.keyframe import Keyframe
+
 
 @dataclass(frozen=True)
-class KeyframeEvent:
-    """A keyframe secured by the keyframe rule (the fourth most recent frame passed the test)."""
+class KeyframeEvent(Keyframe):
+    """A keyframe secured by the keyframe rule (the fourth most recent frame passed the test), with the window's
+    current state, which bundle adjustment goes on changing."""
 
-    frame_index: int
-    """Position of the keyframe in the input stream."""
-    timestamp: float
-    image: np.ndarray
-    """(H, W, 3) uint8 RGB."""
-    intrinsics: np.ndarray
-    """(4,) fx fy cx cy at the image's size."""
-    patch_uv: np.ndarray
-    """(M, 2) patch centres in pixels."""
-    patch_depth: np.ndarray
-    """(M,) z-depth of each patch in tracker units."""
-    window_frame_indices: np.ndarray
+    window_frame_indices: np.ndarray = field(kw_only=True)
     """(W,) stream positions of every keyframe still in the window, this one included."""
-    window_world_from_cam: np.ndarray
-    """(W, 4, 4) their current camera-to-world poses (OpenCV axes); these change as bundle adjustment goes on."""
-    window_patch_depth: Optional[np.ndarray] = None
-    """(W, M) the current z-depths of those keyframes' patches (tracker units), which bundle adjustment also
-    changes; None where the sender has no patches (fixed poses)."""
+    window_world_from_cam: np.ndarray = field(kw_only=True)
+    """(W, 4, 4) their current camera-to-world poses (OpenCV axes)."""
+    window_patch_depth: Optional[np.ndarray] = field(default=None, kw_only=True)
+    """(W, M) the current z-depths of those keyframes' patches (tracker units); None where the sender has no patches
+    (fixed poses)."""
 
 
 @dataclass(frozen=True)

@@ -519,15 +519,17 @@ class Tracker:
         self.keyframes.add(index)
         window = slice(0, slot + 1)
         window_depth = 1.0 / self.inv_depth[window].numpy()
+        window_world_from_cam = inverse(self.cam_from_world[window]).numpy()
         return KeyframeEvent(
             frame_index=index,
             timestamp=self.timestamps[index],
             image=self.rgb[slot],
             intrinsics=self.input_intrinsics.numpy().copy(),
+            world_from_cam=window_world_from_cam[-1],
             patch_uv=self._to_input_pixels(self.uv[slot].numpy().copy()),
             patch_depth=window_depth[-1],
             window_frame_indices=self.frame_index[window].copy(),
-            window_world_from_cam=inverse(self.cam_from_world[window]).numpy(),
+            window_world_from_cam=window_world_from_cam,
             window_patch_depth=window_depth,
         )
 

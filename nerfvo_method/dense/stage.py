@@ -8,50 +8,89 @@ a prior already computed is re-aligned in scale when its keyframe's patch depths
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Callable, Optional
 
 import numpy as np
 
-from nerfvo_method.dense.priors import Backend, DensePrior, KeyframeView, dense_prior
+from dataparsers.stream import DataError, FrameStream
+from nerfvo_method.dense.alignment import Alignment
+from nerfvo_method.dense.backend import Checkpoints, PriorInputs
+from nerfvo_method.dense.backends.sparse import BACKEND as SPARSE
+from nerfvo_method.dense.priors import DensePrior
+from nerfvo_method.dense.registry import BackendChoice, backend
 from tracker.events import KeyframeEvent
+from tracker.keyframe import Keyframe
 
 LOGGER = logging.getLogger("nerfvo.geometry")
 
 
 @dataclass
 class DenseStageConfig:
-    backend: Backend = "mvs"
-    alignment: Optional[str] = None
-    """None: the backend's default"""
+    """The dense prior of each keyframe (`--pipeline.datamanager.dense.*`)."""
+
+    backend: BackendChoice = "auto"
+    """Dense depth/normal prior: 'mvs' (plane-sweep stereo), 'omnidata' (the paper's networks; needs
+    --omnidata-depth-checkpoint), 'sparse' (patch depths), 'ground-truth' (an oracle), 'none'; 'auto': 'mvs' with the
+    tracker's poses, 'none' with fixed poses."""
+    alignment: Optional[Alignment] = None
+    """Alignment of the dense depth to the patch depths; None: the backend's default."""
     neighbours: int = 4
-    """Keyframes nearest in time that multi-view stereo matches against (of those far enough: `min_baseline`)."""
+    """Keyframes nearest in time that stereo matches against."""
     min_baseline: float = 0.0
-    """> 0: multi-view stereo matches a keyframe only against keyframes whose camera centre lies at least this
-    fraction of its median patch depth away (0.02: a triangulation angle of about 1 degree), nearest in time first,
-    each also that far from the ones already chosen; the largest baselines where none is that far; a prior computed
-    before two keyframes that far have arrived is computed again once they have (`DenseStage.upgrades`). 0 (the
-    default): the nearest in time, whatever their baseline. The first keyframes of a sequence are a few frames apart
-    (DPVO's initialisation keeps them all) and, matched against each other, get poor priors (the seed-2 room's first
-    five 4-11 % off the ground truth at the median, 1-2 % for the next ones; on streamed runs of the seed-0 and
-    seed-1 rooms 1-4 % of their pixels confident, against 69-73 % at 0.02). Yet the joint pose optimisation did not
-    gain from the better priors: in replay (2000 iterations, training seeds 42 and 7) the seed-1 room's refined ATE was
-    0.264 / 0.249 cm at 0.02 against 0.232 / 0.233 at 0 (tracking 0.278), the seed-2 room's 0.300 / 0.305 against
-    0.294 / 0.308 (README, dense geometry)."""
+    """> 0: stereo matches only keyframes at least this fraction of the median patch depth away (a prior computed
+    before such keyframes arrived is computed again); 0: the nearest in time."""
     realign_tolerance: float = 0.01
-    """A computed prior is rescaled when the median ratio of its keyframe's current patch depths to those it was
-    aligned to leaves 1 +- this."""
+    """A prior is rescaled when its keyframe's patch depths move by more than this fraction (median ratio)."""
+    omnidata_depth_checkpoint: Optional[Path] = None
+    """Omnidata's DPT-Hybrid depth weights (omnidata_dpt_depth_v2.ckpt or omnidata_depth_dpt_hybrid.pth)."""
+    omnidata_normal_checkpoint: Optional[Path] = None
+    """Omnidata's DPT-Hybrid normal weights; without them the normals come from the aligned depth."""
+
+    def resolved(self, fixed_poses: bool) -> "DenseStageConfig":
+        """This configuration with 'auto' replaced by the backend it stands for."""
+        if self.backend != "auto":
+            return self
+        return replace(self, backend="none" if fixed_poses else "mvs")
+
+    @property
+    def checkpoints(self) -> Checkpoints:
+        return Checkpoints(self.omnidata_depth_checkpoint, self.omnidata_normal_checkpoint)
+
+
+def make_dense_stage(config: DenseStageConfig, stream: FrameStream, fixed_poses: bool,
+                     metric_poses: bool = False) -> "DenseStage":
+    """The dense stage for a stream, its backend's needs checked first (a `DataError` names what is missing).
+    `fixed_poses`: the poses are given (ground truth, a file), so there are no patch depths; `metric_poses`: they
+    are the dataset's own, in metres."""
+    config = config.resolved(fixed_poses)
+    chosen = backend(config.backend)
+    if chosen.needs_patches and fixed_poses:
+        raise DataError(f"{stream.root}: the '{chosen.name}' prior needs the tracker's patches "
+                        "(--pipeline.datamanager.dataparser.pose-source tracker)")
+    if chosen.needs_ground_truth and not stream.has_gt_depth:
+        raise DataError(f"{stream.root}: no ground-truth depth for the '{chosen.name}' prior")
+    if chosen.check is not None:
+        try:
+            chosen.check(config.checkpoints)
+        except ValueError as err:
+            raise DataError(str(err)) from None
+    if chosen.needs_ground_truth:
+        LOGGER.warning("the '%s' dense prior is an oracle: it reads the dataset's ground truth", chosen.name)
+    if chosen.metric and metric_poses and config.alignment is None:
+        config = replace(config, alignment="none")  # metric depth for metric poses
+    return DenseStage(config, gt_depth=stream.gt_depth)
 
 
 class DenseStage:
     """Collects keyframe events and computes each keyframe's `DensePrior` once its neighbours are known."""
 
-    def __init__(self, config: DenseStageConfig, gt_depth: Optional[Callable[[int], Optional[np.ndarray]]] = None,
-                 omnidata: Optional[Callable[[], object]] = None):
-        self.config = config
+    def __init__(self, config: DenseStageConfig, gt_depth: Optional[Callable[[int], Optional[np.ndarray]]] = None):
+        self.config = config.resolved(fixed_poses=False)
+        self.backend = backend(self.config.backend)
         self._gt_depth = gt_depth
-        self._omnidata_factory = omnidata
-        self._omnidata = None
+        self._model = None
         self.events: dict[int, KeyframeEvent] = {}
         self.poses: dict[int, np.ndarray] = {}
         self.patch_depth: dict[int, np.ndarray] = {}
@@ -66,7 +105,7 @@ class DenseStage:
 
     @property
     def lookahead(self) -> int:
-        return self.config.neighbours // 2 if self.config.backend == "mvs" else 0
+        return self.config.neighbours // 2 if self.backend.needs_neighbours else 0
 
     def add(self, event: KeyframeEvent) -> None:
         self.events[event.frame_index] = event
@@ -141,9 +180,9 @@ class DenseStage:
         chosen += [j for j in far if j not in chosen][: self.config.neighbours - len(chosen)]
         return chosen
 
-    def view(self, k: int) -> KeyframeView:
-        e = self.events[k]
-        return KeyframeView(e.image, e.intrinsics, self.poses[k], e.patch_uv, self.patch_depth[k])
+    def view(self, k: int) -> Keyframe:
+        """Keyframe k at the tracker's latest pose and patch depths."""
+        return replace(self.events[k].as_keyframe(), world_from_cam=self.poses[k], patch_depth=self.patch_depth[k])
 
     def rescales(self, frame_indices) -> list[tuple[int, float, np.ndarray]]:
         """(keyframe, factor, its current patch depths) for each of these keyframes whose computed prior no longer
@@ -172,39 +211,38 @@ class DenseStage:
         if prior is not None:
             self.aligned_to[k] = self.patch_depth[k]
         self.provisional.discard(k)
-        if self.config.backend == "mvs" and self.config.min_baseline > 0 and self._far_newer(k) < self.lookahead:
+        if self.backend.needs_neighbours and self.config.min_baseline > 0 and self._far_newer(k) < self.lookahead:
             self.provisional.add(k)
         return prior
 
     def _compute(self, k: int) -> Optional[DensePrior]:
-        backend = self.config.backend
-        if backend == "none":
+        chosen = self.backend
+        if not chosen.gives_prior:
             return None
         self.matched[k] = self.neighbours(k)
-        neighbours = [self.view(j) for j in self.matched[k]]
-        gt_depth = None
-        if backend == "ground-truth":
+        inputs = PriorInputs(neighbours=[self.view(j) for j in self.matched[k]],
+                             alignment=self.config.alignment or chosen.default_alignment)
+        if chosen.needs_ground_truth:
             gt_depth = self._gt_depth(k) if self._gt_depth is not None else None
             if gt_depth is None:
-                raise ValueError(f"frame {k}: no ground-truth depth for the 'ground-truth' prior")
-        omnidata = None
-        if backend == "omnidata":
-            if self._omnidata is None and self._omnidata_factory is not None:
-                self._omnidata = self._omnidata_factory()  # loaded once, when the first prior is computed
-            omnidata = self._omnidata
+                raise ValueError(f"frame {k}: no ground-truth depth for the '{chosen.name}' prior")
+            inputs = replace(inputs, gt_depth=gt_depth)
+        if chosen.load is not None:
+            if self._model is None:
+                self._model = chosen.load(self.config.checkpoints)  # loaded once, with the first prior
+            inputs = replace(inputs, model=self._model)
         view = self.view(k)
         has_depth = (np.isfinite(view.patch_depth) & (view.patch_depth > 0)).any()
-        if backend in ("mvs", "omnidata", "sparse") and not has_depth:
-            LOGGER.warning("keyframe %d: no patch has a depth to align to; no %s prior", k, backend)
+        if chosen.needs_patches and not has_depth:
+            LOGGER.warning("keyframe %d: no patch has a depth to align to; no %s prior", k, chosen.name)
             return None
-        if backend == "mvs" and not neighbours:
+        if chosen.needs_neighbours and not inputs.neighbours:
             LOGGER.warning("keyframe %d: no neighbouring keyframe for stereo; using the patch depths alone", k)
-            return dense_prior("sparse", view, [])
+            return SPARSE.compute(view, inputs)
         try:
-            return dense_prior(backend, view, neighbours, gt_depth=gt_depth, alignment=self.config.alignment,
-                               omnidata=omnidata)
+            return chosen.compute(view, inputs)
         except ValueError as err:
-            if backend == "ground-truth":
+            if chosen.needs_ground_truth:
                 raise
-            LOGGER.warning("keyframe %d: %s prior failed (%s); using the patch depths alone", k, backend, err)
-            return dense_prior("sparse", view, [])
+            LOGGER.warning("keyframe %d: %s prior failed (%s); using the patch depths alone", k, chosen.name, err)
+            return SPARSE.compute(view, inputs)

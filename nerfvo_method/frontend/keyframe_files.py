@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from nerfvo_method.dense.priors import DensePrior
-from nerfvo_method.frontend.keyframe_store import Keyframe
+from tracker.keyframe import Keyframe
 from tracker.trajectory_io import pose_fields, poses_from_fields, write_lines_atomically
 
 HEADER = "# slot stream_position timestamp tx ty tz qx qy qz qw"

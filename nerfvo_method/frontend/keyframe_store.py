@@ -15,27 +15,7 @@ import torch
 from jaxtyping import Bool, Float, Int
 
 from nerfvo_method.dense.priors import DensePrior
-
-
-@dataclass(frozen=True)
-class Keyframe:
-    """One keyframe as mapping sees it (tracker's world, OpenCV camera axes)."""
-
-    frame_index: int
-    """Position in the input stream."""
-    timestamp: float
-    image: np.ndarray
-    """(H, W, 3) uint8 RGB"""
-    intrinsics: np.ndarray
-    """(4,) fx fy cx cy"""
-    world_from_cam: np.ndarray
-    """(4, 4) the tracker's pose when the keyframe was inserted"""
-    patch_uv: np.ndarray
-    """(M, 2) the tracker's patch centres"""
-    patch_depth: np.ndarray
-    """(M,) their z-depths (tracker units)"""
-    prior: Optional[DensePrior] = None
-    """Dense depth and normals (camera frame), or None without a dense prior"""
+from tracker.keyframe import Keyframe
 
 
 @dataclass(frozen=True)

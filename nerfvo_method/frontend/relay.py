@@ -25,9 +25,10 @@ import numpy as np
 
 from nerfvo_method.dense.stage import DenseStage
 from nerfvo_method.frontend.keyframe_files import KeyframeWriter
-from nerfvo_method.frontend.keyframe_store import Keyframe, KeyframeStore
+from nerfvo_method.frontend.keyframe_store import KeyframeStore
 from tracker.config import TrackerConfig
 from tracker.events import KeyframeEvent, TrackingLost
+from tracker.keyframe import Keyframe
 from tracker.tracker import Trajectory
 from tracker.trajectory_io import write_tum
 
@@ -239,10 +240,8 @@ class Frontend:
             self._rescaled.discard(k)
 
     def _insert(self, k: int) -> None:
-        event = self.stage.events[k]
         prior = self.stage.prior(k)
-        keyframe = Keyframe(k, event.timestamp, event.image, event.intrinsics, self.stage.poses[k], event.patch_uv,
-                            self.stage.patch_depth[k], prior)
+        keyframe = replace(self.stage.view(k), prior=prior)
         self.writer.write(keyframe)
         self.store.insert(keyframe)
         self._write_poses()

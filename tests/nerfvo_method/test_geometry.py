@@ -5,7 +5,8 @@ import pytest
 
 from nerfvo_method.dense.alignment import align, trim_outliers
 from nerfvo_method.dense.normals import normals_from_depth
-from nerfvo_method.dense.priors import KeyframeView, dense_prior
+from nerfvo_method.dense.registry import dense_prior
+from tracker.keyframe import Keyframe
 
 
 def _scene(seed=0, n=300):
@@ -76,7 +77,7 @@ def test_mvs_is_accurate_over_most_pixels(room):
         rng = np.random.default_rng(i)
         uv = np.stack([rng.uniform(4, 155, 96), rng.uniform(4, 115, 96)], 1)
         depth = room.gt_depth(i)
-        return KeyframeView(room.image(i), K, poses[i], uv, depth[np.round(uv[:, 1]).astype(int), np.round(uv[:, 0]).astype(int)])
+        return Keyframe(i, float(i), room.image(i), K, poses[i], uv, depth[np.round(uv[:, 1]).astype(int), np.round(uv[:, 0]).astype(int)])
 
     prior = dense_prior("mvs", view(20), [view(j) for j in (0, 10, 30, 40)])
     gt = room.gt_depth(20)
@@ -119,7 +120,7 @@ def _plane_views(normal, distance, seed=0, w=160, h=120, f=120.0):
     def view(t):
         pose = np.eye(4)
         pose[:3, 3] = t
-        return KeyframeView(render(np.asarray(t, float)), K4, pose, uv, patch_depth)
+        return Keyframe(0, 0.0, render(np.asarray(t, float)), K4, pose, uv, patch_depth)
 
     offsets = [(-0.2, 0.0, 0.0), (-0.1, 0.03, 0.0), (0.1, -0.03, 0.0), (0.2, 0.0, 0.02)]
     return view((0.0, 0.0, 0.0)), [view(t) for t in offsets], depth, -n

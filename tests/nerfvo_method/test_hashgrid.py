@@ -145,7 +145,7 @@ def test_short_training_reaches_the_same_loss_with_either_path(tiny_sequence, tm
         apply_cpu_profile(config)
         config.pipeline.datamanager.dataparser.data = tiny_sequence
         config.pipeline.datamanager.dataparser.pose_source = "ground-truth"
-        config.pipeline.datamanager.dataparser.dense_prior = "ground-truth"
+        config.pipeline.datamanager.dense.backend = "ground-truth"
         config.pipeline.datamanager.dataparser.run_dir = tmp_path / str(fast)
         config.pipeline.datamanager.train_num_rays_per_batch = 256
         config.pipeline.model.cpu_hash_encoding = fast

@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from nerfvo_method.dense.stage import DenseStage, DenseStageConfig
-from nerfvo_method.frontend.keyframe_store import Keyframe, KeyframeStore, StoreClosed
+from nerfvo_method.frontend.keyframe_store import KeyframeStore, StoreClosed
+from tracker.keyframe import Keyframe
 from tracker.events import KeyframeEvent
 
 H, W = 6, 8
@@ -122,8 +123,8 @@ def _event(k: int) -> KeyframeEvent:
     image = np.zeros((H, W, 3), np.uint8)
     pose = np.eye(4)
     pose[2, 3] = k
-    return KeyframeEvent(k, float(k), image, np.array([8.0, 8.0, 4.0, 3.0]), np.array([[4.0, 3.0]]),
-                         np.array([2.0]), np.array([k]), pose[None])
+    return KeyframeEvent(k, float(k), image, np.array([8.0, 8.0, 4.0, 3.0]), pose, np.array([[4.0, 3.0]]),
+                         np.array([2.0]), window_frame_indices=np.array([k]), window_world_from_cam=pose[None])
 
 
 def test_multi_view_stereo_waits_for_newer_neighbours_and_the_others_do_not():

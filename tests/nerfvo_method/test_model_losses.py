@@ -10,7 +10,7 @@ import torch
 from nerfstudio.field_components.field_heads import FieldHeadNames
 
 
-def _pipeline(data, run_dir, model=None, **parser):
+def _pipeline(data, run_dir, model=None, dense_prior=None, **parser):
     from nerfvo_method.method import build_method
     from nerfvo_method.profiles import apply_cpu_profile
 
@@ -19,7 +19,10 @@ def _pipeline(data, run_dir, model=None, **parser):
     for key, value in (model or {}).items():
         setattr(config.pipeline.model, key, value)
     for key, value in parser.items():
+        assert hasattr(config.pipeline.datamanager.dataparser, key), key
         setattr(config.pipeline.datamanager.dataparser, key, value)
+    if dense_prior is not None:
+        config.pipeline.datamanager.dense.backend = dense_prior
     config.pipeline.datamanager.dataparser.data = data
     config.pipeline.datamanager.dataparser.run_dir = run_dir
     config.pipeline.datamanager.train_num_rays_per_batch = 256

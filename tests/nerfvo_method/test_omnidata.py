@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from nerfvo_method.dense.omnidata import DPTHybrid, OmnidataPredictor, load_network, read_state_dict
-from nerfvo_method.dense.priors import KeyframeView, dense_prior
+from nerfvo_method.dense.registry import dense_prior
+from tracker.keyframe import Keyframe
 
 OFFICIAL_KEYS = [  # names and shapes of the published DPT-Hybrid checkpoints
     ("pretrained.model.cls_token", (1, 1, 768)),
@@ -77,7 +78,7 @@ def test_omnidata_prior_is_aligned_to_the_patch_depths(depth_checkpoints):
     image = (rng.random((h, w, 3)) * 255).astype(np.uint8)
     uv = np.stack([rng.uniform(4, w - 4, 60), rng.uniform(4, h - 4, 60)], 1)
     patch_depth = rng.uniform(1.5, 2.5, 60)
-    view = KeyframeView(image, np.array([50.0, 50.0, w / 2, h / 2]), np.eye(4), uv, patch_depth)
+    view = Keyframe(0, 0.0, image, np.array([50.0, 50.0, w / 2, h / 2]), np.eye(4), uv, patch_depth)
     prior = dense_prior("omnidata", view, [], omnidata=predictor)
     assert prior.depth.shape == (h, w) and prior.normal.shape == (h, w, 3)
     confident = prior.depth[prior.depth_confidence]

@@ -17,7 +17,7 @@ def sequence40(tmp_path_factory):
     return generate_sequence(tmp_path_factory.mktemp("s40") / "seq", num_frames=40, width=64, height=48, seed=3)
 
 
-def _pipeline(data, run_dir, fps=None, resize=None, **dataparser):
+def _pipeline(data, run_dir, fps=None, resize=None, mvs_min_baseline=None, **dataparser):
     from nerfvo_method.method import build_method
     from nerfvo_method.profiles import apply_cpu_profile
 
@@ -28,7 +28,10 @@ def _pipeline(data, run_dir, fps=None, resize=None, **dataparser):
     datamanager.dataparser.run_dir = run_dir
     datamanager.dataparser.resize = resize
     for name, value in dataparser.items():
+        assert hasattr(datamanager.dataparser, name), name
         setattr(datamanager.dataparser, name, value)
+    if mvs_min_baseline is not None:
+        datamanager.dense.min_baseline = mvs_min_baseline
     datamanager.train_num_rays_per_batch = 128
     datamanager.fps = fps
     return config.pipeline.setup(device="cpu", test_mode="val")

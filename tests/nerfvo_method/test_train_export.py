@@ -147,6 +147,6 @@ def test_eval_of_a_missing_config_is_one_clear_line(tmp_path):
 def test_omnidata_prior_without_its_checkpoint_is_one_clear_line(tiny_sequence, tmp_path):
     result = run_command(["ns-train", "nerfvo", "--data", str(tiny_sequence), "--max-num-iterations", "1",
                           "--vis", "tensorboard", "--output-dir", str(tmp_path),
-                          "--pipeline.datamanager.dataparser.dense-prior", "omnidata"], cwd=tmp_path)
+                          "--pipeline.datamanager.dense.backend", "omnidata"], cwd=tmp_path)
     assert result.returncode != 0 and "Traceback" not in result.stderr + result.stdout
     assert "omnidata-depth-checkpoint" in result.stderr.strip().splitlines()[-1]

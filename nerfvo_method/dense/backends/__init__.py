@@ -1,0 +1,1 @@
+"""The dense-prior backends, one module each; `nerfvo_method/dense/registry.py` lists them."""
