@@ -47,7 +47,7 @@ def perturbed_keyframes(gt_world_from_cam: np.ndarray, every: int, sigma_m: floa
 def run_one(data: Path, seed: int, args, extra: list[str]) -> tuple[float, float, int]:
     """(ATE of the perturbed keyframes, ATE of the refined ones, keyframes), in metres."""
     from dataparsers.detect import open_stream
-    from nerfvo_method.eval.alignment import ate
+    from tracker.trajectory_error import ate
     from tracker.trajectory_io import read_tum, write_tum
 
     stream = open_stream(data, resize=frame_size(data))

@@ -53,7 +53,7 @@ def ground_truth_in_tracker_world(tracked_world_from_cam: np.ndarray, gt_world_f
     """(N, 4, 4) the ground truth of the N tracked frames in the tracker's world and scale: carried by the inverse of
     the Sim(3) that aligns the tracked positions to it, then moved rigidly so that the first frame sits where the
     tracker has it (the mapper's gauge)."""
-    from nerfvo_method.eval.alignment import umeyama
+    from tracker.trajectory_error import umeyama
 
     gt_in_tracker = umeyama(tracked_world_from_cam[:, :3, 3], gt_world_from_cam[:, :3, 3]).inverse().poses(
         gt_world_from_cam)

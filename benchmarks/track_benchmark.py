@@ -24,7 +24,7 @@ from dataparsers.synthetic.writer import generate_sequence
 from tracker.config import TrackerConfig
 from tracker.native_kernels import load_kernels
 from tracker.run import tracker_for
-from tracker.trajectory_io import ate_rmse
+from tracker.trajectory_error import ate
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -65,8 +65,8 @@ def run_tracker(stream, config: TrackerConfig):
         tracker(record.timestamp, image)
     trajectory, _ = tracker.terminate()
     seconds = time.perf_counter() - start
-    ate = ate_rmse(trajectory.world_from_cam, stream.gt_poses(), trajectory.timestamps)
-    return ate, len(images) / seconds, int(trajectory.keyframe.sum()), int(trajectory.lost.sum())
+    error = ate(trajectory.world_from_cam, stream.gt_poses()).rmse
+    return error, len(images) / seconds, int(trajectory.keyframe.sum()), int(trajectory.lost.sum())
 
 
 def main() -> None:
@@ -85,8 +85,8 @@ def main() -> None:
     load_kernels()  # built (or found) before any timing
     for name, stream in sequences(args.frames, args.cache, args.sequences):
         per_seed = [run_tracker(stream, replace(config, seed=seed)) for seed in args.tracker_seeds]
-        ate, fps, keyframes, lost = (" / ".join(fmt.format(r[k]) for r in per_seed)
-                                     for k, fmt in enumerate(("{:.4f}", "{:.1f}", "{}", "{}")))
+        ate_cell, fps, keyframes, lost = (" / ".join(fmt.format(r[k]) for r in per_seed)
+                                          for k, fmt in enumerate(("{:.4f}", "{:.1f}", "{}", "{}")))
         colmap = ["-", "-", "-"]
         if args.colmap:
             sys.path.insert(0, str(REPO))
@@ -94,11 +94,11 @@ def main() -> None:
 
             registered, poses, seconds = run_colmap(stream)
             if registered.sum() >= 3:
-                c_ate = ate_rmse(poses[registered], stream.gt_poses()[registered], stream.timestamps[registered])
+                c_ate = ate(poses[registered], stream.gt_poses()[registered]).rmse
                 colmap = [f"{c_ate:.4f}", f"{registered.sum()}/{len(stream)}", f"{len(stream) / seconds:.2f}"]
             else:
                 colmap = ["failed", f"{registered.sum()}/{len(stream)}", f"{len(stream) / seconds:.2f}"]
-        rows.append(f"| {name} | {len(stream)} | {ate} | {fps} | {keyframes} | {lost} | " + " | ".join(colmap) + " |")
+        rows.append(f"| {name} | {len(stream)} | {ate_cell} | {fps} | {keyframes} | {lost} | " + " | ".join(colmap) + " |")
         print(rows[-1], flush=True)
     print(f"\nkeyframe threshold {config.keyframe_threshold}, {config.patches_per_frame} patches per frame, tracker seeds "
           f"{args.tracker_seeds}, settings {dict(args.set) or 'default'}; "

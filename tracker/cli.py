@@ -17,7 +17,8 @@ from dataparsers.selection import FrameSelection
 from tracker.config import TrackerConfig
 from tracker.run import track_stream
 from tracker.tracker import Trajectory
-from tracker.trajectory_io import ate_rmse
+from tracker.trajectory_error import ate
+from tracker.trajectory_plot import trajectory_top_view
 
 CONSOLE = Console()
 
@@ -42,32 +43,13 @@ class TrackArgs:
 
 def plot_trajectory(path: Path, trajectory: Trajectory, gt_world_from_cam: Optional[np.ndarray]) -> None:
     """Top view, aligned to ground truth by Sim(3) where it is given."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     est = trajectory.world_from_cam[:, :3, 3]
-    fig, ax = plt.subplots(figsize=(6, 6))
-    if gt_world_from_cam is not None:
-        from evo.core.trajectory import PoseTrajectory3D
-
-        valid = np.all(np.isfinite(gt_world_from_cam.reshape(len(gt_world_from_cam), -1)), axis=1)
-        e = PoseTrajectory3D(poses_se3=list(trajectory.world_from_cam[valid]), timestamps=trajectory.timestamps[valid])
-        g = PoseTrajectory3D(poses_se3=list(gt_world_from_cam[valid]), timestamps=trajectory.timestamps[valid])
-        e.align(g, correct_scale=True)
-        est, ref = e.positions_xyz, g.positions_xyz
-    # The two axes of largest extent: the floor plane, whatever the world's up axis is.
-    a, b = np.sort(np.argsort(-(ref if gt_world_from_cam is not None else est).std(0))[:2])
-    ax.plot(est[:, a], est[:, b], "b-", label="nerfvo-track")
-    if gt_world_from_cam is not None:
-        ax.plot(ref[:, a], ref[:, b], "k--", label="ground truth")
-    ax.set_xlabel("xyz"[a])
-    ax.set_ylabel("xyz"[b])
-    ax.axis("equal")
-    ax.legend()
-    fig.savefig(path, dpi=120, bbox_inches="tight")
-    plt.close(fig)
+    if gt_world_from_cam is None:
+        trajectory_top_view(path, None, {"nerfvo-track": est})
+        return
+    valid = np.all(np.isfinite(gt_world_from_cam.reshape(len(gt_world_from_cam), -1)), axis=1)
+    alignment = ate(trajectory.world_from_cam, gt_world_from_cam).alignment
+    trajectory_top_view(path, gt_world_from_cam[valid, :3, 3], {"nerfvo-track": alignment.points(est[valid])})
 
 
 def main(args: TrackArgs) -> int:
@@ -99,8 +81,7 @@ def main(args: TrackArgs) -> int:
         if gt is None:
             CONSOLE.print(f"[yellow]{args.data}: no ground truth, no ATE")
         else:
-            ate = ate_rmse(trajectory.world_from_cam, gt, trajectory.timestamps)
-            CONSOLE.print(f"ATE RMSE (Sim(3)-aligned): {ate:.4f} m")
+            CONSOLE.print(f"ATE RMSE (Sim(3)-aligned): {ate(trajectory.world_from_cam, gt).rmse:.4f} m")
     if args.plot is not None:
         plot_trajectory(args.plot, trajectory, gt)
         CONSOLE.print(f"plot: {args.plot}")

@@ -1,4 +1,4 @@
-"""Writing trajectories (TUM format) and scoring them against ground truth with evo."""
+"""Trajectories in the TUM format: writing, reading and interpolating camera-to-world poses."""
 
 from __future__ import annotations
 
@@ -99,20 +99,3 @@ def read_tum(path: Path) -> tuple[np.ndarray, np.ndarray]:
     if rows.shape[1] != 8:
         raise ValueError(f"{path}: expected 8 columns (timestamp tx ty tz qx qy qz qw), got {rows.shape[1]}")
     return rows[:, 0], poses_from_fields(rows[:, 1:8])
-
-
-def ate_rmse(estimate_world_from_cam: np.ndarray, gt_world_from_cam: np.ndarray, timestamps: np.ndarray,
-             correct_scale: bool = True) -> float:
-    """ATE RMSE (metres) after Umeyama Sim(3) alignment (SE(3) without scale correction), as `evo_ape -as`.
-    Frames whose ground truth is not finite are left out."""
-    from evo.core import metrics, sync
-    from evo.core.trajectory import PoseTrajectory3D
-
-    valid = np.all(np.isfinite(gt_world_from_cam.reshape(len(gt_world_from_cam), -1)), axis=1)
-    est = PoseTrajectory3D(poses_se3=list(estimate_world_from_cam[valid]), timestamps=timestamps[valid])
-    ref = PoseTrajectory3D(poses_se3=list(gt_world_from_cam[valid]), timestamps=timestamps[valid])
-    ref, est = sync.associate_trajectories(ref, est)
-    est.align(ref, correct_scale=correct_scale)
-    metric = metrics.APE(metrics.PoseRelation.translation_part)
-    metric.process_data((ref, est))
-    return float(metric.get_statistic(metrics.StatisticsType.rmse))

@@ -14,7 +14,7 @@ import numpy as np
 from jaxtyping import Float
 from scipy.ndimage import gaussian_filter1d
 
-from nerfvo_method.eval.alignment import umeyama
+from tracker.trajectory_error import umeyama
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,5 @@
-"""The evaluation's pictures (matplotlib, no screen): trajectory from above, a grid of views, the mesh from above."""
+"""The evaluation's pictures (matplotlib, no screen): a grid of views and the mesh from above (the trajectory's is
+`tracker.trajectory_plot`)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,8 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 import numpy as np
+
+from tracker.trajectory_plot import top_view_basis
 
 
 def _plt():
@@ -15,33 +18,6 @@ def _plt():
     import matplotlib.pyplot as plt
 
     return plt
-
-
-def top_view_basis(up: np.ndarray) -> np.ndarray:
-    """(2, 3) two orthonormal axes of the plane orthogonal to `up` (the ground plane)."""
-    up = up / max(np.linalg.norm(up), 1e-12)
-    a = np.cross(up, [1.0, 0, 0]) if abs(up[0]) < 0.9 else np.cross(up, [0, 1.0, 0])
-    a /= np.linalg.norm(a)
-    return np.stack([a, np.cross(up, a)])
-
-
-def trajectory_top_view(path: Path, gt: np.ndarray, curves: dict, up: np.ndarray, keyframes: Optional[np.ndarray] = None):
-    """gt (N, 3) and each named curve (N, 3), already in the ground truth's world."""
-    plt = _plt()
-    basis = top_view_basis(up)
-    fig, ax = plt.subplots(figsize=(6, 6))
-    g = gt @ basis.T
-    ax.plot(g[:, 0], g[:, 1], "k-", lw=2, label="ground truth")
-    for (name, points), style in zip(curves.items(), ["C0-", "C3-", "C2-"]):
-        p = points @ basis.T
-        ax.plot(p[:, 0], p[:, 1], style, lw=1, label=name)
-        if keyframes is not None and name == "refined":
-            ax.plot(p[keyframes, 0], p[keyframes, 1], "C3.", ms=4)
-    ax.set_aspect("equal")
-    ax.legend()
-    ax.set_title("trajectory (top view, metres)")
-    fig.savefig(path, dpi=120, bbox_inches="tight")
-    plt.close(fig)
 
 
 def view_grid(path: Path, rows: Sequence[dict]):

@@ -15,7 +15,8 @@ import torch
 import trimesh
 
 from nerfvo_method.eval import mesh_metrics, pictures
-from nerfvo_method.eval.alignment import ATE, ate
+from tracker.trajectory_error import ATE, ate
+from tracker.trajectory_plot import trajectory_top_view
 from nerfvo_method.eval.image_metrics import ImageMetrics
 
 
@@ -197,7 +198,7 @@ def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None
         with timed("pictures"):
             up = -np.mean(gt[np.isfinite(gt[:, 0, 0])][:, :3, 1], axis=0)  # OpenCV cameras: -y is up
             valid = np.all(np.isfinite(gt.reshape(len(gt), -1)), 1)
-            pictures.trajectory_top_view(
+            trajectory_top_view(
                 output_dir / "trajectory.png", gt[valid, :3, 3],
                 {"tracking": scores["tracking_all"].alignment.points(tracked[valid, :3, 3]),
                  "refined": scores["refined_all"].alignment.points(refined[valid, :3, 3])}, up)

@@ -9,7 +9,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from nerfvo_method.eval import mesh_metrics
-from nerfvo_method.eval.alignment import Sim3, ate
+from tracker.trajectory_error import Sim3, ate
 from nerfvo_method.eval.image_metrics import PSNR_CAP_DB, ImageMetrics
 
 

@@ -11,7 +11,7 @@ from dataparsers.detect import open_stream
 from tracker.config import TrackerConfig
 from tracker.events import KeyframeEvent
 from tracker.tracker import Tracker
-from tracker.trajectory_io import ate_rmse
+from tracker.trajectory_error import ate
 
 ATE_BOUND_60 = 0.02
 """Metres: ATE bound on the 60-frame generated sequence (measured about 3 mm; the path is about 0.35 m long)."""
@@ -36,8 +36,7 @@ def _track(stream, indices, **config):
 def test_sixty_frames_ate_below_bound(sequence):
     trajectory, events = _track(sequence, range(60), keyframe_threshold=2.0)
     assert len(trajectory.timestamps) == 60 and not trajectory.lost.any()
-    ate = ate_rmse(trajectory.world_from_cam, sequence.gt_poses()[:60], trajectory.timestamps)
-    assert ate < ATE_BOUND_60
+    assert ate(trajectory.world_from_cam, sequence.gt_poses()[:60]).rmse < ATE_BOUND_60
     keyframe_events = [e for e in events if isinstance(e, KeyframeEvent)]
     assert keyframe_events and all(e.patch_uv.shape == (96, 2) for e in keyframe_events)
     assert [e.frame_index for e in keyframe_events] == sorted({e.frame_index for e in keyframe_events})
@@ -53,7 +52,7 @@ def test_keyframe_rule_removes_under_slow_motion_and_keeps_under_fast(sequence):
     assert fast.keyframe.mean() > 0.75 and fast.keyframe.mean() > slow.keyframe.mean() + 0.3
     # Removed frames keep a pose: the trajectory covers every frame, and it is still accurate.
     assert len(slow.world_from_cam) == 40
-    assert ate_rmse(slow.world_from_cam, sequence.gt_poses()[:40], slow.timestamps) < ATE_BOUND_60
+    assert ate(slow.world_from_cam, sequence.gt_poses()[:40]).rmse < ATE_BOUND_60
 
 
 @pytest.mark.parametrize("start", ["static", "textureless"])
@@ -68,7 +67,7 @@ def test_static_or_textureless_start_does_not_crash(sequence, start):
     trajectory, _ = tracker.terminate()
     assert len(trajectory.world_from_cam) == 40 and np.isfinite(trajectory.world_from_cam).all()
     # Frames 10.. are the sequence's frames 0..29.
-    assert ate_rmse(trajectory.world_from_cam[10:], sequence.gt_poses()[:30], trajectory.timestamps[10:]) < 0.03
+    assert ate(trajectory.world_from_cam[10:], sequence.gt_poses()[:30]).rmse < 0.03
 
 
 def test_frames_of_changing_size_are_refused(sequence):
@@ -213,7 +212,7 @@ def test_guided_frames_track_their_older_pairs_from_corrected_starts(sequence, m
         for i in range(60):
             tracker(float(i), sequence.image(i))
         trajectory, _ = tracker.terminate()
-        assert ate_rmse(trajectory.world_from_cam, sequence.gt_poses()[:60], trajectory.timestamps) < ATE_BOUND_60
+        assert ate(trajectory.world_from_cam, sequence.gt_poses()[:60]).rmse < ATE_BOUND_60
         guided, fallback = tracker.guided_frames
         if levels is None:
             assert guided == fallback == 0 and not any(guided_calls)

@@ -1,4 +1,5 @@
-"""Similarity transforms and the absolute trajectory error with Sim(3) alignment (as `evo_ape -as`)."""
+"""Trajectory error: similarity transforms and the absolute trajectory error after a Sim(3) alignment (evo's Umeyama, as
+`evo_ape -as`). The one ATE of the project: `nerfvo-track --gt`, `nerfvo-eval` and the benchmarks use it."""
 
 from __future__ import annotations
 
