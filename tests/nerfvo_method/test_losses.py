@@ -68,3 +68,23 @@ def test_depth_loss_over_levels_side_by_side_is_the_sum_of_the_levels():
     separate = sum(depth_kl_loss(w, s, e, target, mask, 0.05) for w, s, e in levels)
     together = depth_kl_loss(*(torch.cat(parts, dim=1) for parts in zip(*levels)), target, mask, 0.05)
     assert torch.allclose(separate, together, rtol=1e-6)
+
+
+def test_the_losses_equal_the_papers_formulas_on_the_masked_rays():
+    """nerfstudio's DS-NeRF and MonoSDF losses on the masked rays give the written-out formulas' values."""
+    g = torch.Generator().manual_seed(1)
+    edges = torch.sort(torch.rand(8, 25, 1, generator=g) * 3 + 0.5, dim=1).values
+    starts, ends = edges[:, :-1], edges[:, 1:]
+    weights = torch.rand(8, 24, 1, generator=g)
+    target = torch.rand(8, 1, generator=g) * 2 + 1
+    mask = torch.rand(8, 1, generator=g) > 0.4
+    sigma = 0.01
+    steps = (starts + ends) / 2
+    per_ray = (-torch.log(weights + 1e-7) * torch.exp(-((steps - target[:, None]) ** 2) / (2 * sigma))
+               * (ends - starts)).sum(-2)
+    assert torch.allclose(depth_kl_loss(weights, starts, ends, target, mask, sigma), per_ray[mask].mean())
+    rendered, prior = torch.randn(8, 3, generator=g), torch.randn(8, 3, generator=g)
+    n = torch.nn.functional.normalize(rendered[mask[:, 0]], dim=-1)
+    p = torch.nn.functional.normalize(prior[mask[:, 0]], dim=-1)
+    expected = ((n - p).abs().sum(-1) + 1 - (n * p).sum(-1)).mean()
+    assert torch.allclose(normal_consistency_loss(rendered, prior, mask), expected)
