@@ -40,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.nerfvo_benchmark import PARSER, REPO, train_command  # noqa: E402
 
-FILES = ("keyframes", "keyframes.txt", "scene_transform.json", "trajectory_tracking.txt", "runtime_tracking.json")
+FILES = ("keyframes", "keyframes.txt", "keyframes_index.txt", "scene_transform.json", "trajectory_tracking.txt", "runtime_tracking.json")
 
 
 def sequence_of(run_dir: Path) -> Path:

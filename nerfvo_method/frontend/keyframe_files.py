@@ -2,9 +2,10 @@
 
     RUN/keyframes/NNNNNN.png   the keyframe's image (NNNNNN: its position in the input stream)
     RUN/keyframes/NNNNNN.npz   intrinsics, timestamp, the tracker's patches, the dense prior (camera frame)
-    RUN/keyframes.txt          one line per slot: slot, stream position, timestamp and the tracker's current pose
-                               (TUM order tx ty tz qx qy qz qw), rewritten whenever a pose changes
-    RUN/keyframes_refined.txt  the same with the refined poses, written with each checkpoint
+    RUN/keyframes.txt          the tracker's current keyframe poses in the TUM format (evo reads it), one line per
+                               store slot in slot order, rewritten whenever a pose changes
+    RUN/keyframes_index.txt    `slot stream_position` of each of those lines
+    RUN/keyframes_refined.txt  the refined keyframe poses (TUM, the same slots), written with each checkpoint
 """
 
 from __future__ import annotations
@@ -17,26 +18,34 @@ import numpy as np
 
 from nerfvo_method.dense.priors import DensePrior
 from tracker.keyframe import Keyframe
-from tracker.trajectory_io import pose_fields, poses_from_fields, write_lines_atomically
+from tracker.trajectory_io import poses_from_fields, write_lines_atomically, write_tum
 
-HEADER = "# slot stream_position timestamp tx ty tz qx qy qz qw"
+INDEX = "keyframes_index.txt"
+"""The slot and stream position of each line of keyframes.txt and keyframes_refined.txt (beside them)."""
+INDEX_HEADER = "# slot stream_position"
 
 
 def write_pose_table(path: Path, frame_index: np.ndarray, timestamps: np.ndarray, world_from_cam: np.ndarray) -> None:
-    """One line per slot (see the module's docstring), written atomically."""
-    lines = [HEADER] + [
-        f"{slot} {k} {t:.6f} " + " ".join(f"{v:.9f}" for v in fields)
-        for slot, (k, t, fields) in enumerate(zip(frame_index, timestamps, pose_fields(world_from_cam)))
-    ]
-    write_lines_atomically(path, lines)
+    """Keyframe poses in slot order as a TUM file, with their slots and stream positions in `INDEX` beside it (the
+    index first, so that it always covers the poses' lines)."""
+    path = Path(path)
+    write_lines_atomically(path.with_name(INDEX), [INDEX_HEADER] + [f"{slot} {k}" for slot, k in enumerate(frame_index)])
+    write_tum(path, np.asarray(timestamps), world_from_cam)
 
 
 def read_pose_table(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(K,) stream positions, (K,) timestamps, (K, 4, 4) poses of a table written by `write_pose_table`."""
+    path = Path(path)
     rows = np.loadtxt(path, comments="#", ndmin=2)
-    if rows.shape[1] != 10 or not np.array_equal(rows[:, 0], np.arange(len(rows))):
-        raise ValueError(f"{path}: not a keyframe table ({HEADER[2:]})")
-    return rows[:, 1].astype(np.int64), rows[:, 2], poses_from_fields(rows[:, 3:10])
+    if rows.shape[1] != 8:
+        raise ValueError(f"{path}: not a TUM keyframe table (timestamp tx ty tz qx qy qz qw)")
+    index_path = path.with_name(INDEX)
+    if not index_path.is_file():
+        raise ValueError(f"{index_path}: missing (the slots and stream positions of {path.name})")
+    index = np.loadtxt(index_path, comments="#", ndmin=2)
+    if index.shape[1] != 2 or len(index) < len(rows) or not np.array_equal(index[:, 0], np.arange(len(index))):
+        raise ValueError(f"{index_path}: not an index of {path.name} ({INDEX_HEADER[2:]} per line)")
+    return index[: len(rows), 1].astype(np.int64), rows[:, 0], poses_from_fields(rows[:, 1:8])
 
 
 class KeyframeWriter:

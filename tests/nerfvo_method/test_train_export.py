@@ -34,8 +34,14 @@ def test_train_tracks_then_writes_a_checkpoint(trained_run, tiny_sequence):
     assert rows.shape == (12, 8)
     gt = np.loadtxt(tiny_sequence / "traj.txt").reshape(-1, 4, 4)
     assert not np.allclose(rows[:, 1:4], gt[:, :3, 3], atol=1e-3)  # the tracker's own world (first camera)
-    keyframes = np.loadtxt(run / "keyframes.txt", ndmin=2)
-    assert len(keyframes) >= 2
+    from nerfvo_method.frontend.keyframe_files import INDEX, read_pose_table
+
+    keyframes = np.loadtxt(run / INDEX, ndmin=2)  # slot, stream position (keyframes.txt itself is TUM)
+    assert len(keyframes) >= 2 and len(read_pose_table(run / "keyframes.txt")[0]) == len(keyframes)
+    from evo.tools import file_interface
+
+    for name in ("keyframes.txt", "keyframes_refined.txt"):  # evo reads both as TUM trajectories
+        assert file_interface.read_tum_trajectory_file(str(run / name)).num_poses == len(keyframes)
     # Every frame's refined pose, back in the tracker's world: the gauge keyframe keeps the tracker's pose.
     refined = np.loadtxt(run / "trajectory_refined.txt", ndmin=2)
     assert np.allclose(refined[:, 0], rows[:, 0])
