@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 import sys
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
@@ -16,7 +16,7 @@ from rich.logging import RichHandler
 from dataparsers.selection import FrameSelection
 from tracker.config import TrackerConfig
 from tracker.run import track_stream
-from tracker.tracker import Trajectory
+from tracker.trajectory import Trajectory
 from tracker.trajectory_error import ate
 from tracker.trajectory_plot import trajectory_top_view
 

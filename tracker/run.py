@@ -10,7 +10,8 @@ from typing import Callable, Optional
 from rich.progress import Progress
 
 from tracker.config import TrackerConfig
-from tracker.tracker import Event, Tracker, Trajectory
+from tracker.tracker import Event, Tracker
+from tracker.trajectory import Trajectory
 from tracker.trajectory_io import write_tum
 
 SAVE_EVERY = 50

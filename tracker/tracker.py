@@ -8,7 +8,6 @@ age (their pose is final), so memory is flat in the sequence length beyond the t
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 from typing import Optional, Union
 
 import numpy as np
@@ -19,27 +18,14 @@ from tracker.config import TrackerConfig
 from tracker.correspondence import CorrespondenceOperator, FrameImage, KLTOperator
 from tracker.events import KeyframeEvent, TrackingLost
 from tracker.lie import inverse, se3_exp, se3_log
+from tracker.measurement import EdgeMeasurement
 from tracker.patches import select_patches
-from tracker.projective import apply_homography, reproject
-from tracker.trajectory_io import interpolate_world_from_cam
+from tracker.trajectory import Trajectory
+from tracker.window import SlidingWindow
 from tracker.two_view import two_view_start
 
 LOGGER = logging.getLogger(__name__)
 Event = Union[KeyframeEvent, TrackingLost]
-
-
-@dataclass(frozen=True)
-class Trajectory:
-    """Every frame's camera-to-world pose (OpenCV axes) in the tracker's world (the first frame's camera)."""
-
-    timestamps: np.ndarray
-    """(N,)"""
-    world_from_cam: np.ndarray
-    """(N, 4, 4)"""
-    keyframe: np.ndarray
-    """(N,) bool: the frame was kept by the keyframe rule"""
-    lost: np.ndarray
-    """(N,) bool: tracking was lost at the frame (its pose was coasted)"""
 
 
 def rescale_pixels(uv: np.ndarray, scale: np.ndarray) -> np.ndarray:
@@ -48,7 +34,7 @@ def rescale_pixels(uv: np.ndarray, scale: np.ndarray) -> np.ndarray:
     return (uv + 0.5) * scale - 0.5
 
 
-class Tracker:
+class Tracker(EdgeMeasurement, SlidingWindow):
     """DPVO-style sparse patch visual odometry with a pluggable correspondence operator."""
 
     def __init__(self, config: TrackerConfig, intrinsics, operator: Optional[CorrespondenceOperator] = None):
@@ -169,47 +155,6 @@ class Tracker:
                 events.append(self._event(slot))
         return self.trajectory(), events
 
-    def trajectory(self) -> Trajectory:
-        """The current estimate of every frame seen so far."""
-        count = len(self.timestamps)
-        current = {int(self.frame_index[s]): self.cam_from_world[s].numpy() for s in range(self.n)}
-        memo: dict[int, tuple[np.ndarray, bool]] = {}
-        settled = self._settled_cam_from_world
-
-        def resolve(index: int) -> tuple[np.ndarray, bool]:
-            """(cam_from_world, settled): settled when nothing it depends on is still in the window."""
-            if index in settled:
-                return settled[index], True
-            if index in memo:
-                return memo[index]
-            if index in current:
-                out, fixed = current[index], False
-            elif index in self.final_cam_from_world:
-                out, fixed = self.final_cam_from_world[index], True
-            elif index in self.relative:
-                ref, rel = self.relative[index]
-                base, fixed = resolve(ref)
-                out = rel @ base
-                if index in self.relative_next:
-                    nxt, rel_next, fraction = self.relative_next[index]
-                    other, fixed_next = resolve(nxt)
-                    out = np.linalg.inv(interpolate_world_from_cam(np.linalg.inv(out), np.linalg.inv(rel_next @ other),
-                                                                   fraction))
-                    fixed = fixed and fixed_next
-            else:  # never accepted (e.g. a sequence that ended before anything moved)
-                out, fixed = self.anchor, False
-            if fixed:
-                settled[index] = out
-            memo[index] = (out, fixed)
-            return out, fixed
-
-        poses = np.stack([np.linalg.inv(resolve(i)[0]) for i in range(count)]) if count else np.zeros((0, 4, 4))
-        return Trajectory(
-            timestamps=np.array(self.timestamps),
-            world_from_cam=poses,
-            keyframe=np.array([i in self.keyframes or i in current for i in range(count)], bool),
-            lost=np.array([i in self.lost for i in range(count)], bool),
-        )
 
     # ---- frames and patches --------------------------------------------------------------------------------------
 
@@ -336,92 +281,6 @@ class Tracker:
         xi = se3_log((P1 @ inverse(P2))[None])[0]
         return se3_exp(self.config.motion_damping * xi[None])[0] @ P1
 
-    # ---- edges ----------------------------------------------------------------------------------------------------
-
-    def _reprojections(self, pairs: list[tuple[int, int]]) -> np.ndarray:
-        """(len(pairs), M, 2): the current reprojections of the patches of each pair's source slot into its target
-        slot, in one batched transfer."""
-        M = self.config.patches_per_frame
-        src = torch.tensor([a for a, _ in pairs])
-        dst = torch.tensor([b for _, b in pairs])
-        j_from_i = self.cam_from_world[dst] @ inverse(self.cam_from_world[src])  # (P, 4, 4)
-        guess, _ = reproject(j_from_i.repeat_interleave(M, 0), self.uv[src].reshape(-1, 2),
-                             self.inv_depth[src].reshape(-1), self.intrinsics)
-        return guess.numpy().reshape(len(pairs), M, 2)
-
-    def _add_edges(self, new: int) -> int:
-        """Measures the edges of the new slot (the patches of the last `patch_lifetime` slots into it, its own patches
-        into the last `backward_edges` slots); returns how many got weight. One call of the operator, or, with
-        `klt_guided_levels` once initialised, the newest pair first, a homography from its reprojections to its
-        matches, then the older pairs from reprojections corrected by it (see the config)."""
-        forward = [(slot, new) for slot in range(max(0, new - self.config.patch_lifetime), new)]
-        backward = [(new, slot) for slot in range(max(0, new - self.config.backward_edges), new)]
-        if not (self.initialized and self.config.klt_guided_levels is not None and len(forward) > 1):
-            pairs = []
-            for slot in range(max(0, new - self.config.patch_lifetime), new):
-                pairs.append((slot, new))
-                if slot >= new - self.config.backward_edges:
-                    pairs.append((new, slot))
-            return self._measure(pairs)[0]
-        first_edge = self.num_edges
-        good, guess = self._measure(forward[-1:])
-        H = self._guess_correction(first_edge, guess[0])
-        self.guided_frames[0 if H is not None else 1] += 1
-        return good + self._measure(forward[:-1], correction=H)[0] + self._measure(backward)[0]
-
-    def _measure(self, pairs: list[tuple[int, int]], correction: Optional[np.ndarray] = None
-                 ) -> tuple[int, np.ndarray]:
-        """Runs the operator on `pairs` (source slot, target slot) and appends their edges; returns how many got
-        weight and the reprojections (P, M, 2) it started from. `correction`: a homography applied to the
-        reprojections before the operator starts from them, which it is told are guided."""
-        if not pairs:
-            return 0, np.zeros((0, self.config.patches_per_frame, 2))
-        guess = self._reprojections(pairs)  # (P, M, 2)
-        guided = correction is not None
-        if guided:
-            guess = apply_homography(correction, guess)
-        src, dst = np.array(pairs).T
-        hint = {"guided": True} if guided else {}  # (operators without the hint are called as before)
-        delta, weight = self.operator.correct([self.images[a] for a in src], [self.images[b] for b in dst],
-                                              self.uv[src].numpy(), guess, **hint)
-        P, M = guess.shape[:2]
-        e, m = self.num_edges, P * M
-        if e + m > len(self.edge_src):
-            raise RuntimeError("edge buffer full")  # cannot happen with the window's bounds
-        self.edge_src[e : e + m] = np.repeat(self.frame_index[src], M)
-        self.edge_patch[e : e + m] = np.tile(np.arange(M), P)
-        self.edge_dst[e : e + m] = np.repeat(self.frame_index[dst], M)
-        self.edge_target[e : e + m] = (guess + delta).reshape(m, 2)
-        self.edge_weight[e : e + m] = weight.reshape(m, 2)
-        self.num_edges += m
-        return int((weight[..., 0] > 0).sum()), guess
-
-    def _guess_correction(self, first_edge: int, guess: np.ndarray) -> Optional[np.ndarray]:
-        """A homography (3, 3) from the newest pair's reprojections `guess` (M, 2) to its correspondences (its edges
-        stored from `first_edge` on), least squares over the weighted edges; None where fewer than 12 have weight or
-        where it leaves the 90th percentile of their residuals over `klt_guided_fit_px` (the new frame's pose error
-        is not a rotation alone: fast translation, parallax)."""
-        import cv2
-
-        M = self.config.patches_per_frame
-        good = self.edge_weight[first_edge : first_edge + M, 0] > 0
-        if good.sum() < 12:
-            return None
-        src = guess[good].astype(np.float64)
-        dst = self.edge_target[first_edge : first_edge + M][good]
-        H, _ = cv2.findHomography(src, dst, 0)
-        if H is None or not np.isfinite(H).all():
-            return None
-        residual = np.linalg.norm(apply_homography(H, src) - dst, axis=-1)
-        return H if np.percentile(residual, 90) <= self.config.klt_guided_fit_px else None
-
-    def _remove_edges(self, keep: np.ndarray) -> None:
-        count = int(keep.sum())
-        for name in ("edge_src", "edge_patch", "edge_dst", "edge_target", "edge_weight"):
-            array = getattr(self, name)
-            array[:count] = array[: self.num_edges][keep]
-        self.num_edges = count
-
     # ---- optimisation ---------------------------------------------------------------------------------------------
 
     def _problem(self, gated: bool = False) -> BAProblem:
@@ -488,85 +347,6 @@ class Tracker:
         return bool(move < 50 * scale + 1e-3)
 
     # ---- keyframes, window, loss --------------------------------------------------------------------------------------
-
-    def _flow_magnitude(self, i: int, j: int) -> float:
-        """DPVO's motion magnitude from slot i to j: half full flow, half translation-only flow, at 1/4 resolution."""
-        uv = self.uv[i]
-        m = len(uv)
-        j_from_i = self.cam_from_world[j] @ inverse(self.cam_from_world[i][None])[0]
-        full, _ = reproject(j_from_i.expand(m, 4, 4), uv, self.inv_depth[i], self.intrinsics)
-        t_only = torch.eye(4, dtype=torch.float64)
-        t_only[:3, 3] = j_from_i[:3, 3]
-        trans, _ = reproject(t_only.expand(m, 4, 4), uv, self.inv_depth[i], self.intrinsics)
-        flow = 0.5 * (full - uv).norm(dim=-1) + 0.5 * (trans - uv).norm(dim=-1)
-        return float(flow[torch.isfinite(flow)].mean()) * 0.25
-
-    def _keyframe_rule(self) -> list[KeyframeEvent]:
-        k = self.n - self.config.keyframe_index
-        if k < 1 or k + 1 >= self.n:
-            return []
-        i, j = k - 1, k + 1
-        motion = 0.5 * (self._flow_magnitude(i, j) + self._flow_magnitude(j, i))
-        if motion < self.config.keyframe_threshold:
-            self._remove_slot(k, relative_to=i, next_to=j)
-            return []
-        self.keyframes.add(int(self.frame_index[k]))
-        return [self._event(k)]
-
-    def _event(self, slot: int) -> KeyframeEvent:
-        index = int(self.frame_index[slot])
-        self.secured.add(index)
-        self.keyframes.add(index)
-        window = slice(0, slot + 1)
-        window_depth = 1.0 / self.inv_depth[window].numpy()
-        window_world_from_cam = inverse(self.cam_from_world[window]).numpy()
-        return KeyframeEvent(
-            frame_index=index,
-            timestamp=self.timestamps[index],
-            image=self.rgb[slot],
-            intrinsics=self.input_intrinsics.numpy().copy(),
-            world_from_cam=window_world_from_cam[-1],
-            patch_uv=self._to_input_pixels(self.uv[slot].numpy().copy()),
-            patch_depth=window_depth[-1],
-            window_frame_indices=self.frame_index[window].copy(),
-            window_world_from_cam=window_world_from_cam,
-            window_patch_depth=window_depth,
-        )
-
-    def _remove_slot(self, slot: int, relative_to: Optional[int], keep_pose: bool = True,
-                     next_to: Optional[int] = None) -> None:
-        """Takes a slot out of the window: its pose is kept relative to `relative_to`'s frame (and, with `next_to`,
-        also to that later frame's: the final pose blends the two, so that a removed frame follows both neighbours as
-        bundle adjustment goes on moving them), or as final (unless keep_pose is False, where the caller has recorded
-        it)."""
-        index = int(self.frame_index[slot])
-
-        def relative_pose(other: int) -> np.ndarray:  # this slot's cam_from_world in the other slot's camera frame
-            return (self.cam_from_world[slot] @ inverse(self.cam_from_world[other][None])[0]).numpy()
-
-        if keep_pose and relative_to is not None:
-            before = int(self.frame_index[relative_to])
-            self.relative[index] = (before, relative_pose(relative_to))
-            if next_to is not None:
-                after = int(self.frame_index[next_to])
-                self.relative_next[index] = (after, relative_pose(next_to), (index - before) / (after - before))
-        elif keep_pose:
-            self.final_cam_from_world[index] = self.cam_from_world[slot].numpy().copy()
-        e = self.num_edges
-        self._remove_edges((self.edge_src[:e] != index) & (self.edge_dst[:e] != index))
-        n = self.n
-        for buffer in (self.cam_from_world, self.uv, self.inv_depth):
-            buffer[slot : n - 1] = buffer[slot + 1 : n].clone()
-        self.frame_index[slot : n - 1] = self.frame_index[slot + 1 : n]
-        self.images[slot : n - 1] = self.images[slot + 1 : n]
-        self.rgb[slot : n - 1] = self.rgb[slot + 1 : n]
-        self.frame_index[n - 1] = -1
-        self.images[n - 1] = self.rgb[n - 1] = None
-        self.n -= 1
-
-    def _drop_old_frames(self) -> None:
-        while self.n > self.config.removal_window:
-            self._remove_slot(0, relative_to=None)
 
     def _lose_frame(self, index: int, reason: str) -> TrackingLost:
         """Coasts the new frame on the motion model, takes it out of the graph, and re-initialises after a streak."""

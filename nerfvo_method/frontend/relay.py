@@ -29,7 +29,7 @@ from nerfvo_method.frontend.keyframe_store import KeyframeStore
 from tracker.config import TrackerConfig
 from tracker.events import KeyframeEvent, TrackingLost
 from tracker.keyframe import Keyframe
-from tracker.tracker import Trajectory
+from tracker.trajectory import Trajectory
 from tracker.trajectory_io import write_tum
 
 LOGGER = logging.getLogger("nerfvo.frontend")

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Optional
 
 from tracker.config import TrackerConfig
-from tracker.tracker import Trajectory
+from tracker.trajectory import Trajectory
 
 PUBLISH_EVERY = 10
 """Frames between trajectory snapshots (what the viewer and the checkpoints see)."""

@@ -1,0 +1,101 @@
+"""Measuring the patch graph's edges: each new frame's correspondences from the operator, stored in the tracker's
+fixed edge buffers. A part of `Tracker` (it reads and writes the tracker's window buffers: `cam_from_world`, `uv`,
+`inv_depth`, `images`, `frame_index` and the `edge_*` arrays)."""
+
+from __future__ import annotations
+
+from typing import Optional
+
+import numpy as np
+import torch
+
+from tracker.lie import inverse
+from tracker.projective import apply_homography, reproject
+
+
+class EdgeMeasurement:
+    """The tracker's edge measurement (a mixin of `Tracker`, over its buffers)."""
+
+    def _reprojections(self, pairs: list[tuple[int, int]]) -> np.ndarray:
+        """(len(pairs), M, 2): the current reprojections of the patches of each pair's source slot into its target
+        slot, in one batched transfer."""
+        M = self.config.patches_per_frame
+        src = torch.tensor([a for a, _ in pairs])
+        dst = torch.tensor([b for _, b in pairs])
+        j_from_i = self.cam_from_world[dst] @ inverse(self.cam_from_world[src])  # (P, 4, 4)
+        guess, _ = reproject(j_from_i.repeat_interleave(M, 0), self.uv[src].reshape(-1, 2),
+                             self.inv_depth[src].reshape(-1), self.intrinsics)
+        return guess.numpy().reshape(len(pairs), M, 2)
+
+    def _add_edges(self, new: int) -> int:
+        """Measures the edges of the new slot (the patches of the last `patch_lifetime` slots into it, its own patches
+        into the last `backward_edges` slots); returns how many got weight. One call of the operator, or, with
+        `klt_guided_levels` once initialised, the newest pair first, a homography from its reprojections to its
+        matches, then the older pairs from reprojections corrected by it (see the config)."""
+        forward = [(slot, new) for slot in range(max(0, new - self.config.patch_lifetime), new)]
+        backward = [(new, slot) for slot in range(max(0, new - self.config.backward_edges), new)]
+        if not (self.initialized and self.config.klt_guided_levels is not None and len(forward) > 1):
+            pairs = []
+            for slot in range(max(0, new - self.config.patch_lifetime), new):
+                pairs.append((slot, new))
+                if slot >= new - self.config.backward_edges:
+                    pairs.append((new, slot))
+            return self._measure(pairs)[0]
+        first_edge = self.num_edges
+        good, guess = self._measure(forward[-1:])
+        H = self._guess_correction(first_edge, guess[0])
+        self.guided_frames[0 if H is not None else 1] += 1
+        return good + self._measure(forward[:-1], correction=H)[0] + self._measure(backward)[0]
+
+    def _measure(self, pairs: list[tuple[int, int]], correction: Optional[np.ndarray] = None
+                 ) -> tuple[int, np.ndarray]:
+        """Runs the operator on `pairs` (source slot, target slot) and appends their edges; returns how many got
+        weight and the reprojections (P, M, 2) it started from. `correction`: a homography applied to the
+        reprojections before the operator starts from them, which it is told are guided."""
+        if not pairs:
+            return 0, np.zeros((0, self.config.patches_per_frame, 2))
+        guess = self._reprojections(pairs)  # (P, M, 2)
+        guided = correction is not None
+        if guided:
+            guess = apply_homography(correction, guess)
+        src, dst = np.array(pairs).T
+        hint = {"guided": True} if guided else {}  # (operators without the hint are called as before)
+        delta, weight = self.operator.correct([self.images[a] for a in src], [self.images[b] for b in dst],
+                                              self.uv[src].numpy(), guess, **hint)
+        P, M = guess.shape[:2]
+        e, m = self.num_edges, P * M
+        if e + m > len(self.edge_src):
+            raise RuntimeError("edge buffer full")  # cannot happen with the window's bounds
+        self.edge_src[e : e + m] = np.repeat(self.frame_index[src], M)
+        self.edge_patch[e : e + m] = np.tile(np.arange(M), P)
+        self.edge_dst[e : e + m] = np.repeat(self.frame_index[dst], M)
+        self.edge_target[e : e + m] = (guess + delta).reshape(m, 2)
+        self.edge_weight[e : e + m] = weight.reshape(m, 2)
+        self.num_edges += m
+        return int((weight[..., 0] > 0).sum()), guess
+
+    def _guess_correction(self, first_edge: int, guess: np.ndarray) -> Optional[np.ndarray]:
+        """A homography (3, 3) from the newest pair's reprojections `guess` (M, 2) to its correspondences (its edges
+        stored from `first_edge` on), least squares over the weighted edges; None where fewer than 12 have weight or
+        where it leaves the 90th percentile of their residuals over `klt_guided_fit_px` (the new frame's pose error
+        is not a rotation alone: fast translation, parallax)."""
+        import cv2
+
+        M = self.config.patches_per_frame
+        good = self.edge_weight[first_edge : first_edge + M, 0] > 0
+        if good.sum() < 12:
+            return None
+        src = guess[good].astype(np.float64)
+        dst = self.edge_target[first_edge : first_edge + M][good]
+        H, _ = cv2.findHomography(src, dst, 0)
+        if H is None or not np.isfinite(H).all():
+            return None
+        residual = np.linalg.norm(apply_homography(H, src) - dst, axis=-1)
+        return H if np.percentile(residual, 90) <= self.config.klt_guided_fit_px else None
+
+    def _remove_edges(self, keep: np.ndarray) -> None:
+        count = int(keep.sum())
+        for name in ("edge_src", "edge_patch", "edge_dst", "edge_target", "edge_weight"):
+            array = getattr(self, name)
+            array[:count] = array[: self.num_edges][keep]
+        self.num_edges = count
