@@ -133,3 +133,10 @@ def test_the_checker_sees_a_back_arrow_and_a_circle(tmp_path):
     assert graph["tracker.a"] == {"nerfvo_method.model"}
     assert back_arrows(graph) == ["tracker.a -> nerfvo_method.model"]
     assert circles_of(graph) == [["nerfvo_method.model", "nerfvo_method.pipeline", "nerfvo_method.model"]]
+
+
+@pytest.mark.parametrize("package", ["dataparsers", "tracker", "nerfvo_method"])
+def test_no_source_file_over_400_lines(package):
+    long = [f"{p.relative_to(ROOT)}: {n} lines" for p in sorted((ROOT / package).rglob("*"))
+            if p.suffix in (".py", ".cpp") and (n := len(p.read_text().splitlines())) > 400]
+    assert not long, "\n".join(long)
