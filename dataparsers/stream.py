@@ -10,6 +10,8 @@ from typing import Iterator, Optional, Sequence
 import cv2
 import numpy as np
 
+from dataparsers.image_files import read_image
+
 
 class DataError(Exception):
     """A sequence cannot be read. The message names the file and the problem."""
@@ -165,10 +167,10 @@ class FrameStream:
             return self._video.read(record.video_index)
         if not record.image_path.is_file():
             raise DataError(f"{record.image_path}: image listed but missing")
-        data = np.fromfile(str(record.image_path), np.uint8)
-        image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
-        if image is None:
-            raise DataError(f"{record.image_path}: unreadable or corrupt image")
+        try:
+            image = read_image(record.image_path, cv2.IMREAD_COLOR)
+        except ValueError as err:
+            raise DataError(f"{record.image_path}: {err}") from None
         return image[..., ::-1]
 
     def image(self, i: int) -> np.ndarray:
@@ -199,9 +201,10 @@ class FrameStream:
             return None
         if not record.depth_path.is_file():
             raise DataError(f"{record.depth_path}: depth image listed but missing")
-        raw = cv2.imread(str(record.depth_path), cv2.IMREAD_ANYDEPTH)
-        if raw is None:
-            raise DataError(f"{record.depth_path}: unreadable or corrupt depth image")
+        try:
+            raw = read_image(record.depth_path, cv2.IMREAD_ANYDEPTH)
+        except ValueError as err:
+            raise DataError(f"{record.depth_path}: depth image: {err}") from None
         invalid = np.isin(raw, self.invalid_depth_values)
         depth = raw.astype(np.float32) / self.depth_scale
         depth[invalid] = 0.0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import random
 import shutil
+import zlib
 
 import pytest
 
@@ -50,7 +51,7 @@ def _corrupt(root, rng: random.Random) -> str:
 @pytest.mark.parametrize("name", list(LAYOUTS))
 def test_corrupted_fixtures_raise_only_data_errors(name, tiny_sequence, tmp_path):
     pristine = LAYOUTS[name](tiny_sequence, tmp_path / "pristine")
-    rng = random.Random(hash(name) % 1000)
+    rng = random.Random(zlib.crc32(name.encode()))  # the same corruptions in every run (hash() is salted)
     for trial in range(12):
         root = tmp_path / f"trial{trial}"
         shutil.copytree(pristine, root)

@@ -1,0 +1,72 @@
+"""Truncated and corrupt frames are named, never decoded into partial images (OpenCV does that without a word)."""
+
+from __future__ import annotations
+
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import run_command
+from dataparsers.detect import open_stream
+from dataparsers.image_files import read_image, truncation
+from dataparsers.stream import DataError
+
+
+def _encoded(ext: str) -> bytes:
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
+    ok, data = cv2.imencode(ext, image)
+    assert ok
+    return data.tobytes()
+
+
+@pytest.mark.parametrize("ext", [".jpg", ".png"])
+def test_a_truncated_image_is_refused_and_a_complete_one_decodes(ext, tmp_path):
+    data = _encoded(ext)
+    assert truncation(data) is None
+    cut = data[: len(data) // 2]
+    assert cv2.imdecode(np.frombuffer(cut, np.uint8), cv2.IMREAD_COLOR) is not None or ext == ".png"  # OpenCV's way
+    assert "truncated" in truncation(cut)
+    path = tmp_path / f"frame{ext}"
+    path.write_bytes(cut)
+    with pytest.raises(ValueError, match="truncated"):
+        read_image(path)
+    path.write_bytes(data)
+    assert read_image(path).shape == (48, 64, 3)
+    path.write_bytes(data + b"\0" * 16)  # bytes after the end marker (some cameras append data) are accepted
+    assert read_image(path).shape == (48, 64, 3)
+
+
+def test_a_jpeg_cut_after_its_thumbnail_is_still_refused(tmp_path):
+    """An EXIF thumbnail carries its own end marker; the check looks for one after the main image's scan."""
+    thumbnail = _encoded(".jpg")
+    main = _encoded(".jpg")
+    app1 = b"\xff\xe1" + (len(thumbnail) + 2).to_bytes(2, "big") + thumbnail
+    data = main[:2] + app1 + main[2:]
+    assert truncation(data) is None
+    assert "truncated" in truncation(data[: len(data) - 200])
+
+
+def test_a_truncated_frame_in_a_sequence_names_the_file(tiny_sequence, tmp_path):
+    root = tmp_path / "seq"
+    shutil.copytree(tiny_sequence, root)
+    frame = sorted((root / "results").glob("frame*.jpg"))[5]
+    frame.write_bytes(frame.read_bytes()[:400])  # as `head -c 400`
+    stream = open_stream(root)
+    stream.image(4)
+    with pytest.raises(DataError, match=f"{frame.name}: a truncated JPEG"):
+        stream.image(5)
+
+
+def test_nerfvo_track_stops_at_a_truncated_frame_with_its_name(tiny_sequence, tmp_path):
+    root = tmp_path / "seq"
+    shutil.copytree(tiny_sequence, root)
+    frame = sorted((root / "results").glob("frame*.jpg"))[10]
+    frame.write_bytes(frame.read_bytes()[:400])
+    out = tmp_path / "traj.txt"
+    result = run_command(["nerfvo-track", str(root), "--out", str(out)], cwd=tmp_path)
+    assert result.returncode != 0 and f"{frame.name}: a truncated JPEG" in result.stderr
+    assert "Traceback" not in result.stdout + result.stderr
+    assert np.loadtxt(out).shape == (10, 8)  # the poses before the bad frame are written
