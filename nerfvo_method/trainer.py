@@ -14,6 +14,7 @@ from nerfstudio.engine.trainer import Trainer, TrainerConfig
 from nerfstudio.utils.rich_utils import CONSOLE
 
 from dataparsers.stream import DataError
+from tracker.signals import exit_code, signal_name, signum_of, stop_signals_as_interrupt
 from nerfvo_method.profiles import Profile, resolve_profile
 
 
@@ -57,7 +58,8 @@ class NerfVOTrainer(Trainer):
 
     def train(self) -> None:
         """nerfstudio's training loop while the front end streams keyframes in. A front-end failure stops the run
-        with its error and Ctrl-C stops it cleanly, each after saving a checkpoint and the trajectories so far."""
+        with its error, and Ctrl-C, SIGTERM or SIGHUP stop it cleanly (exit status 128 + the signal's number), each
+        after saving a checkpoint and the trajectories so far."""
         from nerfvo_method.frontend.relay import FrontendError
         from nerfvo_method.frontend.keyframe_store import StoreClosed
 
@@ -65,16 +67,19 @@ class NerfVOTrainer(Trainer):
         datamanager = self.pipeline.datamanager
         self._keyframes_at_start = datamanager.store.count
         try:
-            super().train()
+            with stop_signals_as_interrupt():
+                super().train()
         except (FrontendError, StoreClosed) as err:
             datamanager.shutdown()
             self.save_checkpoint(self.step)
             raise SystemExit(f"nerfvo: {err}") from None
-        except KeyboardInterrupt:
-            CONSOLE.print(f"nerfvo: interrupted at step {self.step}; saving the checkpoint and the trajectories so far")
+        except KeyboardInterrupt as interrupt:
+            signum = signum_of(interrupt)
+            CONSOLE.print(f"nerfvo: {signal_name(signum)} at step {self.step}; saving the checkpoint and the "
+                          "trajectories so far")
             datamanager.shutdown()
             self.save_checkpoint(self.step)
-            raise SystemExit(130) from None
+            raise SystemExit(exit_code(signum)) from None
         finally:
             datamanager.shutdown()
 

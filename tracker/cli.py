@@ -16,6 +16,7 @@ from rich.logging import RichHandler
 from dataparsers.selection import FrameSelection
 from tracker.config import TrackerConfig
 from tracker.run import track_stream
+from tracker.signals import exit_code
 from tracker.trajectory import Trajectory
 from tracker.trajectory_error import ate
 from tracker.trajectory_plot import trajectory_top_view
@@ -75,7 +76,7 @@ def main(args: TrackArgs) -> int:
     )
     if failed is not None:
         print(f"nerfvo-track: {failed} (the {count} poses before it are written to {args.out})", file=sys.stderr)
-        return 2
+        return exit_code(run.interrupted) if run.interrupted is not None else 2
     gt = stream.gt_poses()[:count] if stream.has_gt_poses else None
     if args.gt:
         if gt is None:

@@ -80,6 +80,12 @@ def make_dense_stage(config: DenseStageConfig, stream: FrameStream, fixed_poses:
         LOGGER.warning("the '%s' dense prior is an oracle: it reads the dataset's ground truth", chosen.name)
     if chosen.metric and metric_poses and config.alignment is None:
         config = replace(config, alignment="none")  # metric depth for metric poses
+    alignment = config.alignment or chosen.default_alignment
+    if fixed_poses and chosen.gives_prior and alignment != "none":
+        raise DataError(f"{stream.root}: the '{chosen.name}' prior's '{alignment}' alignment is to the tracker's patch "
+                        "depths, which fixed poses do not have; give --pipeline.datamanager.dense.alignment none "
+                        "(the depth must then be at the poses' scale) or --pipeline.datamanager.dataparser.pose-source "
+                        "tracker")
     return DenseStage(config, gt_depth=stream.gt_depth)
 
 

@@ -68,6 +68,32 @@ def trajectory_scores(gt: np.ndarray, tracked: np.ndarray, refined: np.ndarray, 
     }
 
 
+def as_run_in(config, run_dir: Path):
+    """A loaded config.yml made to read every file of its run from `run_dir` (the folder it lies in), not from the
+    paths stored when it was trained: a copied or moved run evaluates as itself."""
+    config.output_dir, config.experiment_name, config.method_name, config.timestamp = run_dir, "", "", ""
+    config.pipeline.datamanager.dataparser.run_dir = run_dir
+    return config
+
+
+def check_checkpoint(run_dir: Path) -> None:
+    """SystemExit naming the file where the run's latest checkpoint is missing or corrupt (torch checkpoints are zip
+    archives: every member's CRC is checked)."""
+    import zipfile
+
+    checkpoints = sorted((run_dir / "nerfstudio_models").glob("step-*.ckpt"))
+    if not checkpoints:
+        raise SystemExit(f"nerfvo-eval: {run_dir / 'nerfstudio_models'}: no checkpoint (step-*.ckpt)")
+    latest = checkpoints[-1]
+    try:
+        with zipfile.ZipFile(latest) as archive:
+            bad = archive.testzip()
+    except (zipfile.BadZipFile, OSError) as err:
+        raise SystemExit(f"nerfvo-eval: {latest}: not a readable checkpoint ({err})") from None
+    if bad is not None:
+        raise SystemExit(f"nerfvo-eval: {latest}: corrupt checkpoint ({bad} fails its CRC)")
+
+
 def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None,
              options: Optional[EvalOptions] = None, console=None) -> dict:
     from nerfstudio.utils.eval_utils import eval_setup
@@ -80,10 +106,12 @@ def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None
     output_dir.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     timed = PhaseTimer()
+    run_dir = Path(config_path).resolve().parent
+    check_checkpoint(run_dir)
     with timed("load"):
-        config, pipeline, _, step = eval_setup(config_path, test_mode="test")
+        config, pipeline, _, step = eval_setup(config_path, test_mode="test",
+                                               update_config_callback=lambda c: as_run_in(c, run_dir))
     pipeline.eval()
-    run_dir = Path(config_path).parent
     datamanager = pipeline.datamanager
     stream = datamanager.train_dataparser_outputs.metadata["frame_stream"]
     keyframes = datamanager.keyframe_positions()
@@ -165,6 +193,11 @@ def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None
         with timed("cull"):
             estimate = mesh_metrics.cull(estimate, views, max_edge=options.threshold)
             reference = mesh_metrics.cull(reference, views, max_edge=options.threshold)
+    if reference is not None and len(estimate.faces) == 0:
+        metrics["geometry"] = {"reference": reference_source, "empty": True}
+        say("nerfvo-eval: the mesh is empty (no surface in the rendered depth where the cameras look; the run may be "
+            "too short): geometry not scored")
+    elif reference is not None:
         with timed("mesh_scores"):
             before_icp = mesh_metrics.score(estimate, reference, options.threshold)
         with timed("icp"):
@@ -203,7 +236,7 @@ def evaluate(config_path: Path, output_dir: Path, gt_mesh: Optional[Path] = None
                 {"tracking": scores["tracking_all"].alignment.points(tracked[valid, :3, 3]),
                  "refined": scores["refined_all"].alignment.points(refined[valid, :3, 3])}, up)
             pictures.view_grid(output_dir / "views.png", grid)
-            if reference is not None:
+            if reference is not None and len(estimate.faces):
                 pictures.mesh_top_view(output_dir / "mesh_top.png", {"nerfvo": estimate, "reference": reference}, up)
     runtime["evaluation_seconds"] = time.perf_counter() - started
     runtime["evaluation_phases_seconds"] = dict(timed.seconds)

@@ -2,9 +2,9 @@
 
 `run_tracker` is the child's whole life: it reads the frames (as fast as it can or at a camera's rate), tracks them
 and puts typed messages on a queue: the tracker's events, `TrajectorySnapshot`s every PUBLISH_EVERY frames and at the
-end, and `TrackingFailed` if something stops it. Ctrl-C is the parent's to handle (the child ignores SIGINT and
-stops when the parent sets `stop`). A parent killed without stopping it (SIGTERM, SIGKILL) is noticed by the child,
-which then exits instead of tracking on, or waiting forever on a full queue that nobody reads."""
+end, and `TrackingFailed` if something stops it. Ctrl-C, SIGTERM and SIGHUP are the parent's to handle (the child
+ignores them and stops when the parent sets `stop`). A parent killed without stopping it (SIGKILL) is noticed by the
+child, which then exits instead of tracking on, or waiting forever on a full queue that nobody reads."""
 
 from __future__ import annotations
 
@@ -65,7 +65,8 @@ def sender(out, parent: int, poll_seconds: float = 1.0):
 
 def run_tracker(stream, config: TrackerConfig, run_dir: Path, fps: Optional[float], out, stop) -> None:
     """Tracks `stream` (a `FrameStream` without open video handles) and reports on `out` (a multiprocessing queue)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for stop_signal in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):  # the parent's to handle: it stops us
+        signal.signal(stop_signal, signal.SIG_IGN)
     try:
         _track(stream, config, run_dir, fps, out, stop, parent=os.getppid())
     except ParentGone:

@@ -71,6 +71,11 @@ def test_the_factory_checks_what_a_backend_needs(tiny_sequence):
     assert make_dense_stage(DenseStageConfig(), stream, fixed_poses=False).backend.name == "mvs"
     metric = make_dense_stage(DenseStageConfig(backend="ground-truth"), stream, fixed_poses=True, metric_poses=True)
     assert metric.config.alignment == "none"  # metric depth for metric poses
+    with pytest.raises(DataError, match="alignment is to the tracker's patch depths"):  # a trajectory file's poses
+        make_dense_stage(DenseStageConfig(backend="ground-truth"), stream, fixed_poses=True)
+    with pytest.raises(DataError, match="'gaussian' alignment"):
+        make_dense_stage(DenseStageConfig(backend="ground-truth", alignment="gaussian"), stream, fixed_poses=True,
+                         metric_poses=True)
     scaled = make_dense_stage(DenseStageConfig(backend="ground-truth"), stream, fixed_poses=False)
     assert scaled.config.alignment is None  # the backend's default, least squares
     no_depth = replace(stream, records=[replace(r, depth_path=None) for r in stream.records])

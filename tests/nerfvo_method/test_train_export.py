@@ -156,3 +156,44 @@ def test_omnidata_prior_without_its_checkpoint_is_one_clear_line(tiny_sequence, 
                           "--pipeline.datamanager.dense.backend", "omnidata"], cwd=tmp_path)
     assert result.returncode != 0 and "Traceback" not in result.stderr + result.stdout
     assert "omnidata-depth-checkpoint" in result.stderr.strip().splitlines()[-1]
+
+
+def test_eval_of_a_run_without_a_surface_says_the_mesh_is_empty(trained_run, tmp_path, monkeypatch):
+    """A run too short to give a surface: one line saying so and the geometry left unscored, not 'accuracy inf'."""
+    import io
+    import json
+
+    import trimesh
+    from rich.console import Console
+
+    from nerfvo_method.eval import mesh_metrics
+    from nerfvo_method.eval.run import EvalOptions, evaluate
+
+    monkeypatch.setattr(mesh_metrics, "tsdf_fusion", lambda *args, **kwargs: trimesh.Trimesh())
+    run, _ = trained_run
+    text = io.StringIO()
+    evaluate(run / "config.yml", tmp_path / "eval", None, EvalOptions(num_frames=3, picture_frames=2),
+             Console(file=text, width=200))
+    assert "the mesh is empty" in text.getvalue() and "inf" not in text.getvalue()
+    metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    assert metrics["geometry"]["empty"] is True and "accuracy_cm" not in metrics["geometry"]
+    assert "| n/a | n/a |" in (tmp_path / "eval" / "metrics.md").read_text()
+
+
+def test_a_moved_run_evaluates_as_itself_and_a_corrupt_checkpoint_is_one_line(trained_run, tmp_path):
+    """Every file is read from the folder of the given config.yml, not from the paths stored at training."""
+    run, _ = trained_run
+    moved = tmp_path / "elsewhere" / "run"
+    shutil.copytree(run, moved)
+    config = moved / "config.yml"
+    config.write_text(config.read_text().replace(str(run.parent.parent.parent), "/nonexistent/moved-away"))
+    result = run_command(["nerfvo-eval", "--load-config", str(config), "--output-dir", str(tmp_path / "eval"),
+                          "--options.num-frames", "3", "--options.picture-frames", "2"], cwd=tmp_path)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert (tmp_path / "eval" / "metrics.json").is_file()
+    (checkpoint,) = (moved / "nerfstudio_models").glob("step-*.ckpt")
+    checkpoint.write_bytes(checkpoint.read_bytes()[:5000])
+    result = run_command(["nerfvo-eval", "--load-config", str(config), "--output-dir", str(tmp_path / "eval2")],
+                         cwd=tmp_path)
+    assert result.returncode != 0 and "Traceback" not in result.stderr
+    assert f"{checkpoint}: not a readable checkpoint" in result.stderr.strip().splitlines()[-1]
