@@ -154,9 +154,11 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
         except StoreClosed:
             self.frontend.join(5)
             raise DataError(str(self.frontend.error)) from None
-        if self.store.count == 0:
+        if self.store.count < self.config.min_keyframes:
             self.frontend.join(5)
-            raise DataError(f"{stream.root}: the tracker found no keyframes to map")
+            raise DataError(f"{stream.root}: the tracker found {self.store.count} keyframes, fewer than the "
+                            f"{self.config.min_keyframes} mapping starts from (a static camera, or frames without "
+                            "texture?)")
         poses, _, _ = self.store.poses()
         transform = SceneTransform.from_cameras(poses, scene_extent=median_patch_depth(self.store.keyframes))
         transform.save(run_dir / SCENE_TRANSFORM)

@@ -75,7 +75,7 @@ def main(args: TrackArgs) -> int:
         f"{int(trajectory.keyframe.sum())} keyframes, {int(trajectory.lost.sum())} lost; wrote {args.out}"
     )
     if failed is not None:
-        print(f"nerfvo-track: {failed} (the {count} poses before it are written to {args.out})", file=sys.stderr)
+        print(f"nerfvo-track: {failed} ({count} poses written to {args.out})", file=sys.stderr)
         return exit_code(run.interrupted) if run.interrupted is not None else 2
     gt = stream.gt_poses()[:count] if stream.has_gt_poses else None
     if args.gt:

@@ -73,6 +73,10 @@ def track_stream(stream, config: TrackerConfig, out: Path, on_events: Optional[C
                 saved = time.perf_counter()
     trajectory, last = tracker.terminate()
     emit(last)
+    if failed is None and tracker.initialisations == 0:
+        failed = (f"the tracker could not initialise in {len(trajectory.timestamps)} frames ({tracker.static_frames} "
+                  f"without motion: a static camera?; {tracker.textureless_frames} without texture to track); every "
+                  "pose is the first frame's")
     seconds = time.perf_counter() - start
     write_tum(out, trajectory.timestamps, trajectory.world_from_cam, trajectory.lost)
     return TrackingRun(trajectory, seconds, failed, stop.signum)

@@ -84,6 +84,12 @@ class Tracker(EdgeMeasurement, SlidingWindow):
         self.lost: set[int] = set()
         self.secured: set[int] = set()
         self.initialized = False
+        self.initialisations = 0
+        """How many times the tracker has initialised (again after a lost streak)."""
+        self.static_frames = 0
+        """Frames skipped before initialisation for too little motion to the last accepted frame."""
+        self.textureless_frames = 0
+        """Frames skipped before initialisation for too few trackable patches."""
         self.lost_streak = 0
         self.guided_frames = [0, 0]  # frames measured guided / not (the homography's fit failed), klt_guided_levels
         self.image_shape: Optional[tuple[int, int]] = None
@@ -112,10 +118,12 @@ class Tracker(EdgeMeasurement, SlidingWindow):
             trackable, moved = self._probe_motion(frame)
             if not trackable and self.n == 1:
                 # A textureless first frame: start again from this one (the skipped frames share its pose).
+                self.textureless_frames += 1
                 self.relative[int(self.frame_index[0])] = (index, np.eye(4))
                 self._remove_slot(0, relative_to=None, keep_pose=False)
             elif not moved:
                 # Motion probe: a static start is skipped, its pose that of the last accepted frame.
+                self.static_frames += 1
                 self.relative[index] = (int(self.frame_index[self.n - 1]), np.eye(4))
                 return events
 
@@ -125,6 +133,7 @@ class Tracker(EdgeMeasurement, SlidingWindow):
             if self.n >= self.config.init_frames:
                 self._initialise()
                 self.initialized = True
+                self.initialisations += 1
                 LOGGER.info("tracker initialised on %d frames", self.n)
                 # The initial frames older than the first one the keyframe rule will test are keyframes now.
                 events.extend(self._event(s) for s in range(self.n - self.config.keyframe_index + 1))
