@@ -31,9 +31,8 @@ class DenseStageConfig:
     """The dense prior of each keyframe (`--pipeline.datamanager.dense.*`)."""
 
     backend: BackendChoice = "auto"
-    """Dense depth/normal prior: 'mvs' (plane-sweep stereo), 'omnidata' (the paper's networks; needs
-    --omnidata-depth-checkpoint), 'sparse' (patch depths), 'ground-truth' (an oracle), 'none'; 'auto': 'mvs' with the
-    tracker's poses, 'none' with fixed poses."""
+    """Dense prior: 'mvs' (stereo), 'omnidata' (the paper's; needs its checkpoint), 'sparse' (patch depths),
+    'ground-truth' (an oracle), 'none'; 'auto': 'mvs' with the tracker's poses, 'none' with fixed poses."""
     alignment: Optional[Alignment] = None
     """Alignment of the dense depth to the patch depths; None: the backend's default."""
     neighbours: int = 4
