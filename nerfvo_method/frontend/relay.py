@@ -118,7 +118,7 @@ class Frontend:
         try:
             body()
         except BaseException as err:  # noqa: BLE001 - every failure must reach the trainer
-            LOGGER.error("%s failed: %s", threading.current_thread().name, err)
+            LOGGER.debug("%s failed: %s", threading.current_thread().name, err)  # the trainer reports it, once
             if self.error is None:
                 self.error = err
             self._stop.set()
@@ -186,11 +186,12 @@ class Frontend:
         if snapshot.save:
             write_tum(self.run_dir / "trajectory_tracking.txt", trajectory.timestamps, trajectory.world_from_cam,
                       trajectory.lost)
-        if snapshot.final:
+        if snapshot.save:  # with the trajectory, so that a run that fails keeps its tracking figures too
             frames = len(trajectory.timestamps)
             summary = {"tracking_frames": frames, "tracking_seconds": snapshot.seconds,
                        "tracking_fps": frames / snapshot.seconds if snapshot.seconds > 0 else 0.0,
-                       "keyframes": int(trajectory.keyframe.sum()), "tracker": "own process"}
+                       "keyframes": int(trajectory.keyframe.sum()), "tracker": "own process",
+                       "finished": bool(snapshot.final)}
             (self.run_dir / "runtime_tracking.json").write_text(json.dumps(summary, indent=2) + "\n")
 
     def _densify(self) -> None:

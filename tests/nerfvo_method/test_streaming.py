@@ -139,3 +139,7 @@ def test_a_frame_that_fails_mid_stream_stops_training_with_its_error(sequence40,
             pipeline.get_train_loss_dict(0)
     _, tracked = read_tum(tmp_path / "run" / "trajectory_tracking.txt")
     assert len(tracked) == 30  # every frame before the bad one was kept
+    import json
+
+    runtime = json.loads((tmp_path / "run" / "runtime_tracking.json").read_text())  # kept for a failed run too
+    assert runtime["tracking_frames"] == 30 and runtime["finished"] is False

@@ -70,3 +70,21 @@ def test_nerfvo_track_stops_at_a_truncated_frame_with_its_name(tiny_sequence, tm
     assert result.returncode != 0 and f"{frame.name}: a truncated JPEG" in result.stderr
     assert "Traceback" not in result.stdout + result.stderr
     assert np.loadtxt(out).shape == (10, 8)  # the poses before the bad frame are written
+
+
+def test_ns_train_says_a_bad_frame_once_and_keeps_what_it_tracked(tiny_sequence, tmp_path):
+    import json
+
+    root = tmp_path / "seq"
+    shutil.copytree(tiny_sequence, root)
+    frame = sorted((root / "results").glob("frame*.jpg"))[6]
+    frame.write_bytes(frame.read_bytes()[:400])
+    result = run_command(["ns-train", "nerfvo", "--data", str(root), "--max-num-iterations", "1", "--vis",
+                          "tensorboard", "--output-dir", str(tmp_path / "runs"), "--experiment-name", "t",
+                          "--timestamp", "run"], cwd=tmp_path)
+    output = result.stdout + result.stderr
+    assert result.returncode != 0 and "Traceback" not in output
+    assert output.count(f"{frame.name}: a truncated JPEG") == 1, output[-3000:]
+    run = tmp_path / "runs" / "t" / "nerfvo" / "run"
+    assert np.loadtxt(run / "trajectory_tracking.txt").shape == (6, 8)
+    assert json.loads((run / "runtime_tracking.json").read_text())["tracking_frames"] == 6
