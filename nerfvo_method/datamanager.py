@@ -7,7 +7,8 @@ a trajectory file) fill the store at once."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
 from typing import Dict, Iterator, Optional, Tuple, Type
 
@@ -27,7 +28,6 @@ from nerfvo_method.dataset import FrameStreamDataset
 from nerfvo_method.frontend.keyframe_store import KeyframeStore, StoreClosed
 from nerfvo_method.scene_transform import SCENE_TRANSFORM, SceneTransform
 from tracker.config import TrackerConfig
-from tracker.keyframe import Keyframe
 
 
 @dataclass
@@ -97,9 +97,9 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
             raise DataError(f"{self.dataparser.config.run_dir}: no keyframes to load (the run never got any)")
         self._sync()
 
-    @property
+    @cached_property
     def dense_backend(self) -> str:
-        """The dense prior's backend this run uses ('auto' resolved)."""
+        """The dense prior's backend this run uses ('auto' resolved; read with every batch, resolved once)."""
         return self.config.dense.resolved(self.dataparser.config.fixed_poses).backend
 
     def make_dense_stage(self, stream):
@@ -128,9 +128,7 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
             stage.add(KeyframeEvent(k, stream.timestamps[k], stream.image(k), intrinsics, poses[k], *none,
                                     window_frame_indices=np.array([k]), window_world_from_cam=poses[k][None]))
         for k in stage.ready(final=True):
-            event = stage.events[k]
-            self.store.insert(Keyframe(k, event.timestamp, event.image, intrinsics, poses[k], *none, stage.prior(k)),
-                              in_window=False)
+            self.store.insert(replace(stage.view(k), prior=stage.prior(k)), in_window=False)
         self.store.finish()
 
     def _start_frontend(self) -> None:

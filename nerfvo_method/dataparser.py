@@ -1,4 +1,4 @@
-"""The frame streams as nerfstudio dataparsers (`ns-train nerfvo nerfvo-data --data ...`)."""
+"""The frame streams as a nerfstudio dataparser (`ns-train nerfvo --data ...`)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""nerfstudio dataparser registrations (entry points in pyproject.toml): `ns-train nerfvo nerfvo-tum --data ...`."""
+"""nerfstudio dataparser registrations (entry points in pyproject.toml), one per layout. `ns-train nerfvo` takes no
+dataparser subcommand; it picks a layout with --pipeline.datamanager.dataparser.format."""
 
 from __future__ import annotations
 
