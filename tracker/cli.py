@@ -18,7 +18,7 @@ from tracker.config import TrackerConfig
 from tracker.run import track_stream
 from tracker.signals import exit_code
 from tracker.trajectory import Trajectory
-from tracker.trajectory_error import ate
+from tracker.trajectory_error import ATE, ate
 from tracker.trajectory_plot import trajectory_top_view
 
 CONSOLE = Console()
@@ -42,15 +42,15 @@ class TrackArgs:
     """The tracker's settings."""
 
 
-def plot_trajectory(path: Path, trajectory: Trajectory, gt_world_from_cam: Optional[np.ndarray]) -> None:
-    """Top view, aligned to ground truth by Sim(3) where it is given."""
+def plot_trajectory(path: Path, trajectory: Trajectory, gt_world_from_cam: Optional[np.ndarray],
+                    error: Optional[ATE]) -> None:
+    """Top view, carried onto the ground truth by the ATE's Sim(3) alignment where it is given."""
     est = trajectory.world_from_cam[:, :3, 3]
-    if gt_world_from_cam is None:
+    if gt_world_from_cam is None or error is None:
         trajectory_top_view(path, None, {"nerfvo-track": est})
         return
     valid = np.all(np.isfinite(gt_world_from_cam.reshape(len(gt_world_from_cam), -1)), axis=1)
-    alignment = ate(trajectory.world_from_cam, gt_world_from_cam).alignment
-    trajectory_top_view(path, gt_world_from_cam[valid, :3, 3], {"nerfvo-track": alignment.points(est[valid])})
+    trajectory_top_view(path, gt_world_from_cam[valid, :3, 3], {"nerfvo-track": error.alignment.points(est[valid])})
 
 
 def main(args: TrackArgs) -> int:
@@ -78,13 +78,14 @@ def main(args: TrackArgs) -> int:
         print(f"nerfvo-track: {failed} ({count} poses written to {args.out})", file=sys.stderr)
         return exit_code(run.interrupted) if run.interrupted is not None else 2
     gt = stream.gt_poses()[:count] if stream.has_gt_poses else None
+    error = ate(trajectory.world_from_cam, gt) if gt is not None and (args.gt or args.plot) else None
     if args.gt:
-        if gt is None:
+        if error is None:
             CONSOLE.print(f"[yellow]{args.data}: no ground truth, no ATE")
         else:
-            CONSOLE.print(f"ATE RMSE (Sim(3)-aligned): {ate(trajectory.world_from_cam, gt).rmse:.4f} m")
+            CONSOLE.print(f"ATE RMSE (Sim(3)-aligned): {error.rmse:.4f} m")
     if args.plot is not None:
-        plot_trajectory(args.plot, trajectory, gt)
+        plot_trajectory(args.plot, trajectory, gt, error)
         CONSOLE.print(f"plot: {args.plot}")
     return 0
 

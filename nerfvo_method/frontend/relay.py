@@ -186,7 +186,7 @@ class Frontend:
         if snapshot.save:
             write_tum(self.run_dir / "trajectory_tracking.txt", trajectory.timestamps, trajectory.world_from_cam,
                       trajectory.lost)
-        if snapshot.save:  # with the trajectory, so that a run that fails keeps its tracking figures too
+            # the figures with the trajectory, so that a run that fails keeps them too
             frames = len(trajectory.timestamps)
             summary = {"tracking_frames": frames, "tracking_seconds": snapshot.seconds,
                        "tracking_fps": frames / snapshot.seconds if snapshot.seconds > 0 else 0.0,
