@@ -27,7 +27,12 @@ class FrameSelection:
     """Take every stride-th frame."""
     resize: Optional[Tuple[int, int]] = None
     """Resize frames to (width, height); the intrinsics are scaled alike."""
+    skip_bad_frames: bool = False
+    """Go on past a frame that cannot be read (truncated, corrupt, missing), logging it and marking it lost, instead
+    of stopping there."""
 
     def open_stream(self, data: Path) -> FrameStream:
         """The selected frames of the sequence at `data`; a `DataError` names the file and the problem."""
-        return open_stream(data, self.format, self.start, self.end, self.stride, self.resize, self.calibration)
+        stream = open_stream(data, self.format, self.start, self.end, self.stride, self.resize, self.calibration)
+        stream.skip_bad_frames = self.skip_bad_frames
+        return stream

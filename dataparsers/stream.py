@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Iterator, Optional, Sequence
@@ -11,6 +12,8 @@ import cv2
 import numpy as np
 
 from dataparsers.image_files import read_image
+
+LOGGER = logging.getLogger(__name__)
 
 
 class DataError(Exception):
@@ -102,6 +105,8 @@ class FrameStream:
     tracking_highpass_sigma: Optional[float] = None
     """The high-pass prefilter the tracker's Lucas-Kanade uses on this dataset (`TrackerConfig.klt_highpass_sigma`,
     pixels at the tracking size): 16 for 7-Scenes, measured there; None: none."""
+    skip_bad_frames: bool = False
+    """`image_or_skip` returns None (and logs the file and the problem) for a frame that cannot be read."""
     _undistort_maps: Optional[tuple[np.ndarray, np.ndarray]] = field(default=None, repr=False)
     _video: Optional["_SequentialVideo"] = field(default=None, repr=False)
 
@@ -193,6 +198,17 @@ class FrameStream:
         if self.resize is not None and self.resize != (native.width, native.height):
             image = cv2.resize(image, self.resize, interpolation=cv2.INTER_AREA)
         return np.ascontiguousarray(image)
+
+    def image_or_skip(self, i: int) -> Optional[np.ndarray]:
+        """Frame i as `image` gives it; where it cannot be read, None (logged) if `skip_bad_frames`, else the
+        `DataError`."""
+        try:
+            return self.image(i)
+        except DataError as err:
+            if not self.skip_bad_frames:
+                raise
+            LOGGER.warning("skipping frame %d: %s", i, err)
+            return None
 
     def gt_depth(self, i: int) -> Optional[np.ndarray]:
         """Ground-truth z-depth of frame i in metres (H, W) float32 at the output size; 0 where invalid."""

@@ -18,7 +18,6 @@ from nerfstudio.cameras.cameras import Cameras
 from nerfstudio.cameras.rays import RayBundle
 from nerfstudio.data.datamanagers.base_datamanager import VanillaDataManager, VanillaDataManagerConfig
 from nerfstudio.model_components.ray_generators import RayGenerator
-from nerfstudio.utils.rich_utils import CONSOLE
 
 from dataparsers.stream import DataError
 from nerfvo_method.dataparser import NerfVODataParserConfig, set_scene_transform
@@ -26,6 +25,7 @@ from nerfvo_method.dense.stage import DenseStageConfig, make_dense_stage
 from nerfvo_method.conventions import opencv_to_nerfstudio
 from nerfvo_method.dataset import FrameStreamDataset
 from nerfvo_method.frontend.keyframe_store import KeyframeStore, StoreClosed
+from nerfvo_method.frontend.run_log import say
 from nerfvo_method.scene_transform import SCENE_TRANSFORM, SceneTransform
 from tracker.config import TrackerConfig
 
@@ -145,7 +145,7 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
         self.frontend = Frontend(stream, self.config.tracker, self.make_dense_stage(stream), self.store,
                                  run_dir, fps=self.config.fps)
         self.frontend.start()
-        CONSOLE.print(f"nerfvo: tracking {len(stream)} frames; training starts after {self.config.min_keyframes} "
+        say(f"nerfvo: tracking {len(stream)} frames; training starts after {self.config.min_keyframes} "
                       "keyframes")
         try:
             self.store.wait_for(self.config.min_keyframes)
@@ -162,7 +162,7 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
         transform.save(run_dir / SCENE_TRANSFORM)
         for outputs in (self.train_dataparser_outputs, self.eval_dataset._dataparser_outputs):
             set_scene_transform(outputs, transform)
-        CONSOLE.print(f"nerfvo: {self.store.count} keyframes in; training starts (the tracker goes on)")
+        say(f"nerfvo: {self.store.count} keyframes in; training starts (the tracker goes on)")
 
     # ---- the store's state as nerfstudio cameras -----------------------------------------------------------------
 
@@ -267,7 +267,7 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
             if self.frontend.done.is_set() and not self._reported:
                 self._reported = True
                 status = self.frontend.status()
-                CONSOLE.print(f"nerfvo: tracked {status.frames} frames at {status.fps:.1f} fps, {self.store.count} "
+                say(f"nerfvo: tracked {status.frames} frames at {status.fps:.1f} fps, {self.store.count} "
                               f"keyframes; trajectory in {self.frontend.run_dir / 'trajectory_tracking.txt'}")
 
     def shutdown(self) -> None:

@@ -1,21 +1,31 @@
-"""The trainer: chooses the device profile before the config is saved and turns data errors into one clear line."""
+"""The trainer: chooses the device profile before the config is saved, turns data errors into one clear line, keeps
+the run's log, reuses a resumed run's tracking and marks a run that failed."""
 
 from __future__ import annotations
 
 import json
+import logging
 import resource
+import shutil
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Optional, Type
 
 import torch
 
 from nerfstudio.engine.trainer import Trainer, TrainerConfig
-from nerfstudio.utils.rich_utils import CONSOLE
+from nerfstudio.utils import writer
+from nerfstudio.utils.misc import step_check
 
 from dataparsers.stream import DataError
 from tracker.signals import exit_code, signal_name, signum_of, stop_signals_as_interrupt
+from nerfvo_method.frontend.run_log import LOG_NAME, log_to_run_dir, say, stop_logging
 from nerfvo_method.profiles import Profile, resolve_profile
+
+LOGGER = logging.getLogger("nerfvo.trainer")
+FAILED = "failed.txt"
+"""Written into a run's folder when the run fails: the reason."""
 
 
 @dataclass
@@ -31,7 +41,7 @@ class NerfVOTrainerConfig(TrainerConfig):
         """Applies the profile once (the saved config holds the resolved one) and checks that the data opens."""
         if self.profile == "auto":
             self.profile = resolve_profile(self, "auto")
-            CONSOLE.print(f"nerfvo: using the '{self.profile}' profile on {self.machine.device_type}")
+            say(f"nerfvo: using the '{self.profile}' profile on {self.machine.device_type}")
         else:
             resolve_profile(self, self.profile)
         datamanager = self.pipeline.datamanager
@@ -72,23 +82,26 @@ class NerfVOTrainer(Trainer):
         except (FrontendError, StoreClosed) as err:
             datamanager.shutdown()
             self.save_checkpoint(self.step)
-            raise SystemExit(f"nerfvo: {err}") from None
+            self._fail(str(err))
         except KeyboardInterrupt as interrupt:
             signum = signum_of(interrupt)
-            CONSOLE.print(f"nerfvo: {signal_name(signum)} at step {self.step}; saving the checkpoint and the "
-                          "trajectories so far")
+            say(f"nerfvo: {signal_name(signum)} at step {self.step}; saving the checkpoint and the trajectories so far")
             datamanager.shutdown()
             self.save_checkpoint(self.step)
             raise SystemExit(exit_code(signum)) from None
+        except Exception as err:
+            self._fail(f"{type(err).__name__}: {err}", keep_traceback=True)
+            raise
         finally:
             datamanager.shutdown()
+            self._stop_log()
 
     def _after_train(self) -> None:
         # Mapping may finish its iterations before the tracker reaches the last frame: the final checkpoint and
         # trajectories wait for it (the late keyframes get the tracker's poses).
         frontend = self.pipeline.datamanager.frontend
         if frontend is not None and not frontend.done.is_set():
-            CONSOLE.print("nerfvo: mapping iterations done; waiting for the tracker to finish the sequence")
+            say("nerfvo: mapping iterations done; waiting for the tracker to finish the sequence")
         self.pipeline.datamanager.finish()
         self.pipeline.live_view.update(step=self.step, force=True)
         super()._after_train()
@@ -121,6 +134,7 @@ class NerfVOTrainer(Trainer):
         iterations = step + 1 - self._start_step
         runtime = {
             "mapping_iterations": step + 1,
+            "mapping_iterations_this_run": iterations,  # (a resumed run counts on from its checkpoint's step)
             "mapping_seconds": seconds,
             "mapping_iterations_per_second": iterations / seconds if seconds > 0 else float("nan"),
             "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
@@ -133,7 +147,63 @@ class NerfVOTrainer(Trainer):
         (self.base_dir / "runtime_mapping.json").write_text(json.dumps(runtime, indent=2) + "\n")
 
     def setup(self, *args, **kwargs) -> None:
+        """nerfstudio's setup, with the run's log started first and a resumed run's finished tracking reused."""
+        from nerfvo_method.resume import reuse_tracking, run_of_checkpoint
+
+        self._log = log_to_run_dir(self.base_dir)
+        previous = run_of_checkpoint(self.config.load_dir, self.config.load_checkpoint)
+        if previous is not None and self.pipeline_config_streams():
+            if reuse_tracking(previous, self.base_dir):
+                say(f"nerfvo: resuming from {previous}: its keyframes and poses are reused, not tracked again")
         try:
             super().setup(*args, **kwargs)
         except DataError as err:
-            raise SystemExit(f"nerfvo: {err}") from None
+            self._fail(str(err))
+        except Exception as err:
+            self._fail(f"{type(err).__name__}: {err}", keep_traceback=True)
+            raise
+
+    def pipeline_config_streams(self) -> bool:
+        """Whether the configuration tracks the sequence (the tracker's poses), rather than taking fixed poses."""
+        return not self.config.pipeline.datamanager.dataparser.fixed_poses
+
+    def train_iteration(self, step: int):
+        out = super().train_iteration(step)
+        if step_check(step, self.config.logging.steps_per_log, run_at_zero=True):
+            self._put_tracking_scalars(step)
+        return out
+
+    def _put_tracking_scalars(self, step: int) -> None:
+        """The tracker's progress in nerfstudio's writer (tensorboard, wandb, ...) under 'Tracking'."""
+        datamanager = self.pipeline.datamanager
+        frontend = datamanager.frontend
+        if frontend is None:
+            return
+        status = frontend.status()
+        trajectory = frontend.trajectory()
+        writer.put_dict(name="Tracking", step=step, scalar_dict={
+            "frames": status.frames, "fps": status.fps, "keyframes": datamanager.store.count,
+            "lost_frames": int(trajectory.lost.sum()) if trajectory is not None else 0,
+        })
+
+    def _fail(self, reason: str, keep_traceback: bool = False) -> None:
+        """Marks the run's folder as failed (`failed.txt`, the reason) or, where the run wrote nothing but its config
+        and log, removes it; then exits with the reason (unless the caller re-raises for the traceback)."""
+        LOGGER.info("the run failed: %s", reason)  # (the console gets it once, from the exit below)
+        self._stop_log()
+        base = Path(self.base_dir)
+        kept = [p for p in base.rglob("*") if p.is_file() and p.name not in ("config.yml", LOG_NAME)] \
+            if base.is_dir() else []
+        if base.is_dir() and not kept:
+            shutil.rmtree(base, ignore_errors=True)
+            reason = f"{reason} (nothing was computed; {base} removed)"
+        elif base.is_dir():
+            (base / FAILED).write_text(reason + "\n")
+        if not keep_traceback:
+            raise SystemExit(f"nerfvo: {reason}") from None
+
+    def _stop_log(self) -> None:
+        log = getattr(self, "_log", None)
+        if log is not None:
+            stop_logging(log)
+            self._log = None

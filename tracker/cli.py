@@ -72,7 +72,8 @@ def main(args: TrackArgs) -> int:
     count = len(trajectory.timestamps)
     CONSOLE.print(
         f"tracked {count} frames in {elapsed:.1f} s ({count / max(elapsed, 1e-9):.1f} fps), "
-        f"{int(trajectory.keyframe.sum())} keyframes, {int(trajectory.lost.sum())} lost; wrote {args.out}"
+        f"{int(trajectory.keyframe.sum())} keyframes, {int(trajectory.lost.sum())} lost"
+        + (f" ({len(run.skipped)} unreadable, skipped)" if run.skipped else "") + f"; wrote {args.out}"
     )
     if failed is not None:
         print(f"nerfvo-track: {failed} ({count} poses written to {args.out})", file=sys.stderr)

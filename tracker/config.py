@@ -38,6 +38,9 @@ class TrackerConfig:
     """Damping of the constant-velocity motion model that predicts each new pose (1: the full last motion)."""
     init_frames: int = 8
     """Frames collected (with enough motion) before initialisation."""
+    init_patience: int = 300
+    """Frames to wait for the motion and texture that initialisation needs before tracking stops with the reason
+    (0: wait to the end of the sequence)."""
     motion_probe_px: float = 2.0
     """Before initialisation, a frame whose median flow to the last accepted frame is below this (pixels) is skipped."""
     init_two_view_gain: float = 0.1

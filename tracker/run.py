@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -14,6 +15,8 @@ from tracker.signals import signal_name, stop_signals_as_request
 from tracker.tracker import Event, Tracker
 from tracker.trajectory import Trajectory
 from tracker.trajectory_io import write_tum
+
+LOGGER = logging.getLogger(__name__)
 
 SAVE_EVERY = 50
 """Frames between rewrites of the trajectory so far (so that nothing computed is lost)..."""
@@ -30,6 +33,8 @@ class TrackingRun:
     """Why tracking stopped before the end (a frame that could not be read), or None."""
     interrupted: Optional[int] = None
     """The signal (SIGINT, SIGTERM, SIGHUP) that stopped tracking early, or None."""
+    skipped: tuple[int, ...] = ()
+    """Positions of the frames that could not be read and were skipped (`FrameStream.skip_bad_frames`)."""
 
 
 def tracker_for(stream, config: TrackerConfig) -> Tracker:
@@ -53,6 +58,7 @@ def track_stream(stream, config: TrackerConfig, out: Path, on_events: Optional[C
     emit = on_events or (lambda events: None)
     start = time.perf_counter()
     failed: Optional[str] = None
+    skipped: list[int] = []
     saved = time.perf_counter()
     with Progress(console=console, transient=True) as progress, stop_signals_as_request() as stop:
         task = progress.add_task("tracking", total=len(stream))
@@ -61,12 +67,19 @@ def track_stream(stream, config: TrackerConfig, out: Path, on_events: Optional[C
                 failed = f"interrupted by {signal_name(stop.signum)} after {i} frames"
                 break
             try:
-                image = stream.image(i)
+                image = stream.image_or_skip(i)
             except DataError as err:
                 failed = str(err)
                 break
-            emit(tracker(record.timestamp, image))
+            if image is None:
+                skipped.append(i)
+                emit(tracker.skip(record.timestamp))
+            else:
+                emit(tracker(record.timestamp, image))
             progress.update(task, completed=i + 1)
+            if tracker.gave_up:
+                failed = f"{tracker.initialisation_failure()}; stopped waiting for motion"
+                break
             if (i + 1) % SAVE_EVERY == 0 or time.perf_counter() - saved > SAVE_SECONDS:
                 partial = tracker.trajectory()
                 write_tum(out, partial.timestamps, partial.world_from_cam, partial.lost)
@@ -74,9 +87,10 @@ def track_stream(stream, config: TrackerConfig, out: Path, on_events: Optional[C
     trajectory, last = tracker.terminate()
     emit(last)
     if failed is None and tracker.initialisations == 0:
-        failed = (f"the tracker could not initialise in {len(trajectory.timestamps)} frames ({tracker.static_frames} "
-                  f"without motion: a static camera?; {tracker.textureless_frames} without texture to track); every "
-                  "pose is the first frame's")
+        failed = f"{tracker.initialisation_failure()}; every pose is the first frame's"
+    if skipped:
+        LOGGER.warning("%d frames could not be read and were skipped (marked lost): positions %s", len(skipped),
+                       ", ".join(map(str, skipped)))
     seconds = time.perf_counter() - start
     write_tum(out, trajectory.timestamps, trajectory.world_from_cam, trajectory.lost)
-    return TrackingRun(trajectory, seconds, failed, stop.signum)
+    return TrackingRun(trajectory, seconds, failed, stop.signum, tuple(skipped))

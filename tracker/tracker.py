@@ -153,6 +153,28 @@ class Tracker(EdgeMeasurement, SlidingWindow):
         self._drop_old_frames()
         return events
 
+    def skip(self, timestamp: float) -> list[Event]:
+        """A frame that could not be read: it is marked lost and keeps the last frame's pose."""
+        index = len(self.timestamps)
+        self.timestamps.append(float(timestamp))
+        self.lost.add(index)
+        if self.n > 0:
+            self.relative[index] = (int(self.frame_index[self.n - 1]), np.eye(4))
+        return []
+
+    def initialisation_failure(self) -> Optional[str]:
+        """Why the tracker has not initialised (None once it has)."""
+        if self.initialisations > 0:
+            return None
+        return (f"the tracker could not initialise in {len(self.timestamps)} frames ({self.static_frames} without "
+                f"motion: a static camera?; {self.textureless_frames} without texture to track)")
+
+    @property
+    def gave_up(self) -> bool:
+        """The first initialisation has waited `init_patience` frames for motion and texture."""
+        patience = self.config.init_patience
+        return self.initialisations == 0 and patience > 0 and len(self.timestamps) >= patience
+
     def terminate(self) -> tuple[Trajectory, list[KeyframeEvent]]:
         """Final optimisation; returns the trajectory of every frame and the events of the last keyframes."""
         events: list[KeyframeEvent] = []

@@ -8,6 +8,7 @@ child, which then exits instead of tracking on, or waiting forever on a full que
 
 from __future__ import annotations
 
+import logging
 import os
 import queue
 import signal
@@ -67,6 +68,9 @@ def run_tracker(stream, config: TrackerConfig, run_dir: Path, fps: Optional[floa
     """Tracks `stream` (a `FrameStream` without open video handles) and reports on `out` (a multiprocessing queue)."""
     for stop_signal in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):  # the parent's to handle: it stops us
         signal.signal(stop_signal, signal.SIG_IGN)
+    from nerfvo_method.frontend.run_log import log_to_run_dir
+
+    log_to_run_dir(run_dir)
     try:
         _track(stream, config, run_dir, fps, out, stop, parent=os.getppid())
     except ParentGone:
@@ -83,6 +87,7 @@ def _track(stream, config: TrackerConfig, run_dir: Path, fps: Optional[float], o
     torch.set_num_threads(1)  # small operations: threads would only fight the trainer's
     tracker = tracker_for(stream, config)
     start = time.perf_counter()
+    logging.getLogger("nerfvo.tracking").info("tracking %d frames of %s", len(stream), stream.root)
 
     def snapshot(save: bool, final: bool = False, trajectory: Optional[Trajectory] = None) -> None:
         put(TrajectorySnapshot(trajectory or tracker.trajectory(), time.perf_counter() - start, save, final))
@@ -98,12 +103,14 @@ def _track(stream, config: TrackerConfig, run_dir: Path, fps: Optional[float], o
                 if delay > 0:
                     time.sleep(delay)
             try:
-                image = stream.image(i)
+                image = stream.image_or_skip(i)
             except DataError as err:
                 raise DataError(f"{err} (the poses before it are in {Path(run_dir) / 'trajectory_tracking.txt'})") \
                     from None
-            for event in tracker(record.timestamp, image):
+            for event in tracker(record.timestamp, image) if image is not None else tracker.skip(record.timestamp):
                 put(event)
+            if tracker.gave_up:
+                raise DataError(f"{stream.root}: {tracker.initialisation_failure()}; stopped waiting for motion")
             if (i + 1) % PUBLISH_EVERY == 0:
                 snapshot(save=(i + 1) % SAVE_EVERY == 0)
         trajectory, last = tracker.terminate()

@@ -88,3 +88,38 @@ def test_ns_train_says_a_bad_frame_once_and_keeps_what_it_tracked(tiny_sequence,
     run = tmp_path / "runs" / "t" / "nerfvo" / "run"
     assert np.loadtxt(run / "trajectory_tracking.txt").shape == (6, 8)
     assert json.loads((run / "runtime_tracking.json").read_text())["tracking_frames"] == 6
+    # the folder says that the run failed, and why; its log has the tracker's and the trainer's lines, timed
+    assert f"{frame.name}: a truncated JPEG" in (run / "failed.txt").read_text()
+    log = (run / "nerfvo.log").read_text()
+    assert "the run failed" in log and "nerfvo-tracker" in log
+    assert all(line[:4].isdigit() for line in log.splitlines() if line.strip())
+
+
+def _with_bad_frames(tiny_sequence, tmp_path, positions):
+    root = tmp_path / "seq"
+    shutil.copytree(tiny_sequence, root)
+    frames = sorted((root / "results").glob("frame*.jpg"))
+    for i in positions:
+        frames[i].write_bytes(frames[i].read_bytes()[:400])
+    return root, [frames[i] for i in positions]
+
+
+def test_nerfvo_track_skips_bad_frames_when_asked_and_lists_them(tmp_path):
+    from dataparsers.synthetic.writer import generate_sequence
+
+    sequence = generate_sequence(tmp_path / "longer", num_frames=24, width=64, height=48, seed=3)
+    root, bad = _with_bad_frames(sequence, tmp_path, [12, 15])
+    out = tmp_path / "traj.txt"
+    result = run_command(["nerfvo-track", str(root), "--out", str(out), "--skip-bad-frames"], cwd=tmp_path,
+                         env_extra={"COLUMNS": "400"})  # the log's lines unwrapped
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "Traceback" not in result.stdout + result.stderr
+    for position, frame in zip([12, 15], bad):
+        assert f"skipping frame {position}: {frame}: a truncated JPEG" in result.stdout
+    assert "2 frames could not be read and were skipped (marked lost): positions 12, 15" in result.stdout
+    assert "(2 unreadable, skipped)" in result.stdout
+    rows = np.loadtxt(out)
+    assert rows.shape == (24, 8) and np.isfinite(rows).all()
+    lost_line = next(line for line in out.read_text().splitlines() if line.startswith("# tracking lost"))
+    stamps = open_stream(root).timestamps
+    assert f"{stamps[12]:.6f}" in lost_line and f"{stamps[15]:.6f}" in lost_line

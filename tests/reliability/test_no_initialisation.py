@@ -41,3 +41,16 @@ def test_ns_train_does_not_map_fewer_keyframes_than_it_starts_from(tiny_sequence
                           "--max-num-iterations", "2", "--vis", "tensorboard"], cwd=tmp_path)
     assert result.returncode != 0 and "Traceback" not in result.stdout + result.stderr
     assert "fewer than the 3 mapping starts from" in result.stderr.strip().splitlines()[-1]
+    run = next((tmp_path / "runs").rglob("config.yml")).parent
+    assert (run / "failed.txt").read_text().startswith(f"{folder}: the tracker found")  # kept: its trajectory
+
+
+def test_nerfvo_track_stops_waiting_for_motion_after_its_patience(tiny_sequence, tmp_path):
+    folder = _folder(tiny_sequence, tmp_path, "static")
+    out = tmp_path / "traj.txt"
+    result = run_command(["nerfvo-track", str(folder), "--out", str(out), "--tracker.init-patience", "12"],
+                         cwd=tmp_path)
+    assert result.returncode == 2 and "Traceback" not in result.stdout + result.stderr
+    line = result.stderr.strip().splitlines()[-1]
+    assert "could not initialise in 12 frames (11 without motion" in line and "stopped waiting for motion" in line
+    assert np.loadtxt(out).shape == (12, 8)

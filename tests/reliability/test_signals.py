@@ -52,6 +52,8 @@ class _SignalAt:
             os.kill(os.getpid(), self._signum)
         return self._stream.image(i)
 
+    image_or_skip = image
+
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
 def test_tracking_stops_between_frames_and_writes_what_it_tracked(tiny_sequence, tmp_path, signum):
