@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import tyro
 from rich.console import Console
 from rich.progress import Progress
 
+from dataparsers.synthetic.variation import Variation
 from dataparsers.synthetic.writer import generate_sequence
 
 
@@ -30,6 +31,9 @@ class SynthArgs:
     supersample: int = 1
     """n > 1 averages each pixel over n x n rays (a sensor's box filter: fine texture blends rather than aliases),
     n^2 times the rendering time; 1 (the default, and every benchmark's data) casts one ray through each centre."""
+    variation: tyro.conf.OmitArgPrefixes[Variation] = field(default_factory=Variation)
+    """The camera's motion, the texture family and the sensor (--motion, --speed, --texture, --photos, --exposure,
+    --noise, --blur)."""
 
 
 def main(args: SynthArgs) -> None:
@@ -40,6 +44,7 @@ def main(args: SynthArgs) -> None:
         generate_sequence(
             args.out, args.frames, args.width, args.height, args.seed,
             progress=lambda done, total: progress.update(task, completed=done), supersample=args.supersample,
+            variation=args.variation,
         )
     console.print(
         f"wrote {args.frames} frames of {args.width}x{args.height} (seed {args.seed}"

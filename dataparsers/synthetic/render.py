@@ -114,12 +114,14 @@ def look_at_world_from_cam(position: np.ndarray, target: np.ndarray, roll: float
     return pose
 
 
-def handheld_path(num_frames: int, seed: int) -> np.ndarray:
+def handheld_path(num_frames: int, seed: int, speed: float = 1.0, rotation_only: bool = False,
+                  offset: float = 0.0) -> np.ndarray:
     """(N, 4, 4) world_from_cam poses: a slow arc through the room's middle looking at the walls, plus the small,
     smooth shake of a hand-held camera (sums of sinusoids with random phases). About 7 mm and 0.5 degrees a frame,
-    as in 7-Scenes."""
+    as in 7-Scenes, times `speed`; `rotation_only`: the gaze of that path from near the arc's start (under 2 mm a
+    frame of shake); `offset`: the path's time is shifted by this many frames (a motion blur's sub-frames)."""
     rng = np.random.default_rng(seed + 1000)
-    t = np.arange(num_frames, dtype=np.float64)
+    t = (np.arange(num_frames, dtype=np.float64) + offset) * speed
     omega = 0.007
     theta0 = rng.uniform(0, 2 * np.pi)
     centre = np.array([0.2, -0.1, 1.4])
@@ -142,4 +144,7 @@ def handheld_path(num_frames: int, seed: int) -> np.ndarray:
     pitch = -0.18 + 0.12 * np.sin(0.008 * t + rng.uniform(0, 6)) + shake(0.02)
     look = np.stack([np.cos(heading) * np.cos(pitch), np.sin(heading) * np.cos(pitch), np.sin(pitch)], 1)
     roll = shake(0.03)
+    if rotation_only:  # (drawn last: the gaze is the moving path's)
+        start = centre + np.array([np.cos(theta0), 0.7 * np.sin(theta0), 0.0])
+        pos = start + np.stack([shake(0.004), shake(0.004), shake(0.003)], 1) / max(speed, 1.0)
     return np.stack([look_at_world_from_cam(p, p + d, r) for p, d, r in zip(pos, look, roll)])

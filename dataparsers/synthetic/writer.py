@@ -10,6 +10,7 @@ import numpy as np
 
 from dataparsers.synthetic.render import default_camera, handheld_path, make_intersector, render_frame
 from dataparsers.synthetic.scene import build_room
+from dataparsers.synthetic.variation import Variation, apply_texture, sensor
 
 DEPTH_SCALE = 6553.5
 """Replica's depth PNG scale: uint16 value = metres * 6553.5 (10 m at most)."""
@@ -17,9 +18,10 @@ DEPTH_SCALE = 6553.5
 
 def generate_sequence(
     out: Path, num_frames: int = 300, width: int = 320, height: int = 240, seed: int = 0, progress=None,
-    supersample: int = 1,
+    supersample: int = 1, variation: Variation = Variation(),
 ) -> Path:
-    """Renders `num_frames` frames to `out` and returns it (`supersample`: `render_frame`'s n x n rays a pixel).
+    """Renders `num_frames` frames to `out` and returns it (`supersample`: `render_frame`'s n x n rays a pixel;
+    `variation`: the motion, texture and sensor, the default room's by default).
 
     Layout: results/frame%06d.jpg, results/depth%06d.png (uint16, scale 6553.5), traj.txt (camera-to-world 4x4
     row-major per line, OpenCV axes), cam.json (width height fx fy cx cy depth_scale), mesh.ply (ground truth).
@@ -31,12 +33,23 @@ def generate_sequence(
     out = Path(out)
     results = out / "results"
     results.mkdir(parents=True, exist_ok=True)
-    scene = build_room(seed)
+    variation.check()
+    scene = apply_texture(build_room(seed), variation, seed)
     camera = default_camera(width, height)
     intersector = make_intersector(scene.mesh)
-    poses = handheld_path(num_frames, seed)
+    path = dict(seed=seed, speed=variation.speed, rotation_only=variation.motion == "rotation")
+    poses = handheld_path(num_frames, **path)
+    # Motion blur: renders along the motion of the half frame interval before each frame (an open shutter).
+    blurred = [handheld_path(num_frames, offset=-0.5 * j / (variation.blur - 1), **path)
+               for j in range(1, variation.blur)]
     for i, world_from_cam in enumerate(poses):
         rgb, depth = render_frame(scene, intersector, world_from_cam, camera, supersample)
+        if blurred:
+            total = rgb.astype(np.float32)
+            for sub in blurred:
+                total += render_frame(scene, intersector, sub[i], camera, supersample)[0]
+            rgb = (total / variation.blur + 0.5).astype(np.uint8)
+        rgb = sensor(rgb, i, num_frames, variation, seed)
         cv2.imwrite(str(results / f"frame{i:06d}.jpg"), rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 95])
         depth_png = np.clip(depth * DEPTH_SCALE + 0.5, 0, 65535).astype(np.uint16)
         cv2.imwrite(str(results / f"depth{i:06d}.png"), depth_png)

@@ -91,3 +91,54 @@ def test_supersampling_is_the_box_filter_of_a_finer_render():
     assert np.abs(rgb1.astype(np.float64) - blocks).mean() > 3.0  # 4.8 grey levels on average here
     with pytest.raises(ValueError, match="supersample"):
         render_frame(scene, intersector, world_from_cam, coarse, supersample=0)
+
+
+def _angle_steps(poses: np.ndarray) -> np.ndarray:
+    rel = np.einsum("nji,njk->nik", poses[:-1, :3, :3], poses[1:, :3, :3])
+    return np.degrees(np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+
+
+def test_speed_samples_the_same_path_faster_and_rotation_stays_on_the_spot():
+    slow, fast = handheld_path(600, seed=5), handheld_path(200, seed=5, speed=3.0)
+    assert np.allclose(fast, slow[::3])  # every third pose of the slow path
+    turn = handheld_path(200, seed=5, speed=3.0, rotation_only=True)
+    assert np.linalg.norm(np.diff(turn[:, :3, 3], axis=0), axis=1).max() < 0.002  # under 2 mm a frame
+    assert np.allclose(turn[:, :3, :3], fast[:, :3, :3])  # the same gaze as the moving camera's
+    assert np.median(_angle_steps(turn)) > 1.0  # degrees a frame
+
+
+def test_texture_families_and_the_sensor(tmp_path):
+    from dataparsers.synthetic.variation import Variation, apply_texture, sensor
+
+    scene = build_room(2)
+    smooth = apply_texture(scene, Variation(texture="smooth"), 2)
+    assert smooth.textures.std(axis=(1, 2)).mean() < 0.4 * scene.textures.std(axis=(1, 2)).mean()
+    photo = np.zeros((60, 80, 3), np.uint8)
+    photo[:30] = (200, 40, 10)
+    (tmp_path / "p").mkdir()
+    cv2.imwrite(str(tmp_path / "p" / "a.png"), photo)
+    tiled = apply_texture(scene, Variation(texture="photos", photos=tmp_path / "p"), 2).textures
+    assert tiled.shape == scene.textures.shape
+    red = np.abs(tiled[0] - np.array([10, 40, 200]) / 255).max(-1) < 0.02  # (BGR on disk, RGB in the texture)
+    assert 0.4 < red.mean() < 0.6  # the photo's red half, tile after tile
+    rgb = np.full((24, 32, 3), 128, np.uint8)
+    assert sensor(rgb, 3, 10, Variation(), 0) is rgb
+    drift = [sensor(rgb, i, 40, Variation(exposure=0.3), 0).mean() for i in range(40)]
+    assert max(drift) - min(drift) > 40  # gain and offset drift over the sequence
+    noisy = sensor(rgb, 3, 10, Variation(noise=4.0), 0).astype(float)
+    assert 3.0 < noisy.std() < 5.0
+    with pytest.raises(ValueError, match="--photos"):
+        Variation(texture="photos").check()
+
+
+def test_motion_blur_averages_renders_along_the_motion(tmp_path):
+    from dataparsers.synthetic.variation import Variation
+
+    sharp = generate_sequence(tmp_path / "sharp", num_frames=3, width=48, height=36, seed=4,
+                              variation=Variation(speed=4.0))
+    blurred = generate_sequence(tmp_path / "blur", num_frames=3, width=48, height=36, seed=4,
+                                variation=Variation(speed=4.0, blur=3))
+    read = lambda root: cv2.imread(str(root / "results" / "frame000002.jpg"), cv2.IMREAD_GRAYSCALE)  # noqa: E731
+    energy = lambda g: np.abs(cv2.Laplacian(g.astype(np.float32), cv2.CV_32F)).mean()  # noqa: E731
+    assert energy(read(blurred)) < 0.9 * energy(read(sharp))
+    assert np.loadtxt(sharp / "traj.txt").tolist() == np.loadtxt(blurred / "traj.txt").tolist()  # same poses
