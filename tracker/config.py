@@ -50,6 +50,9 @@ class TrackerConfig:
     """Bundle adjustment iterations at initialisation and at the end."""
     iterations: int = 2
     """Bundle adjustment iterations per frame."""
+    newest_pose_iterations: int = 3
+    """Gauss-Newton iterations that place each new frame from its correspondences alone before the window's bundle
+    adjustment (0: none; the window starts from the motion model's prediction)."""
     klt_window: int = 15
     """Lucas-Kanade window side (pixels)."""
     klt_levels: int = 3

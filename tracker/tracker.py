@@ -143,6 +143,7 @@ class Tracker(EdgeMeasurement, SlidingWindow):
             events.append(self._lose_frame(index, f"{good} good correspondences"))
             return events
         before = self._window_state()
+        self._place_newest(self.config.newest_pose_iterations)
         self._optimise(self.config.iterations)
         if not torch.isfinite(self.cam_from_world[: self.n]).all() or not self._step_is_sane(before[0]):
             self._restore(before)
@@ -314,9 +315,10 @@ class Tracker(EdgeMeasurement, SlidingWindow):
 
     # ---- optimisation ---------------------------------------------------------------------------------------------
 
-    def _problem(self, gated: bool = False) -> BAProblem:
+    def _problem(self, gated: bool = False, newest_pose_only: bool = False) -> BAProblem:
         """The window's bundle adjustment problem; `gated`: without the edges whose current reprojection lies over
-        `outlier_px` from their correspondence."""
+        `outlier_px` from their correspondence; `newest_pose_only`: the edges into the newest frame, its pose the
+        only unknown."""
         n, M = self.n, self.config.patches_per_frame
         e = self.num_edges
         index = self.frame_index[:n]
@@ -327,8 +329,12 @@ class Tracker(EdgeMeasurement, SlidingWindow):
         if gated and self.config.outlier_px > 0:
             use &= self._residual_norms(src_slot, dst_slot) <= self.config.outlier_px
         pose_free = torch.zeros(n, dtype=torch.bool)
-        # Slot 0 is the gauge (the first frame, then the oldest fixed pose once that has left the window).
-        pose_free[max(1, n - self.config.optimization_window) :] = True
+        if newest_pose_only:
+            use &= (dst_slot == n - 1) & (src_slot != n - 1)
+            pose_free[n - 1] = True
+        else:
+            # Slot 0 is the gauge (the first frame, then the oldest fixed pose once that has left the window).
+            pose_free[max(1, n - self.config.optimization_window) :] = True
         return BAProblem(
             intrinsics=self.intrinsics,
             uv=self.uv[:n].reshape(n * M, 2),
@@ -338,7 +344,7 @@ class Tracker(EdgeMeasurement, SlidingWindow):
             target=torch.from_numpy(self.edge_target[:e][use]),
             weight=torch.from_numpy(weight[use]),
             pose_free=pose_free,
-            depth_free=torch.ones(n * M, dtype=torch.bool),
+            depth_free=torch.full((n * M,), not newest_pose_only, dtype=torch.bool),
         )
 
     def _residual_norms(self, src_slot: np.ndarray, dst_slot: np.ndarray) -> np.ndarray:
@@ -366,6 +372,20 @@ class Tracker(EdgeMeasurement, SlidingWindow):
         self.cam_from_world[:n] = poses
         self.inv_depth[:n] = inv_depth.reshape(n, M)
         return float(cost)
+
+    def _place_newest(self, iterations: int) -> None:
+        """Motion-only step: the newest pose from its correspondences alone (robust, ungated), so that the window's
+        outlier gate measures residuals from where the frame is rather than from where the motion model put it."""
+        if iterations <= 0:
+            return
+        n, M = self.n, self.config.patches_per_frame
+        problem = self._problem(newest_pose_only=True)
+        if len(problem.edge_patch) < 6:
+            return
+        poses, _, _ = bundle_adjust(problem, self.cam_from_world[:n].clone(), self.inv_depth[:n].reshape(n * M).clone(),
+                                    iterations=iterations, huber=self.config.huber_px, ep=self.config.pose_damping)
+        if torch.isfinite(poses[n - 1]).all():
+            self.cam_from_world[n - 1] = poses[n - 1]
 
     def _step_is_sane(self, previous: torch.Tensor) -> bool:
         """Rejects a bundle adjustment result that moved an old (well-constrained) pose wildly."""

@@ -240,3 +240,19 @@ def test_the_guided_homography_is_kept_only_where_it_fits(sequence):
     tracker.edge_target[:M] = mapped
     tracker.edge_weight[11:M] = 0.0
     assert tracker._guess_correction(0, guess) is None
+
+
+def test_a_fast_camera_is_placed_from_its_correspondences_before_the_outlier_gate(tmp_path):
+    """At twice the default room's motion (about 1 degree and 14 mm a frame), the motion model's prediction lies
+    several pixels off: gated from there, the new frame's edges all fall out and the trajectory drifts; placed first
+    from its correspondences alone (`newest_pose_iterations`), the frame keeps them."""
+    from dataparsers.synthetic.variation import Variation
+    from dataparsers.synthetic.writer import generate_sequence
+
+    stream = open_stream(generate_sequence(tmp_path / "fast", 80, 320, 240, seed=0, variation=Variation(speed=2.0)))
+    gt = stream.gt_poses()
+    path = np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1).sum()
+    placed, _ = _track(stream, range(80))
+    predicted, _ = _track(stream, range(80), newest_pose_iterations=0)
+    assert ate(placed.world_from_cam, gt).rmse < 0.01 * path
+    assert ate(predicted.world_from_cam, gt).rmse > 0.05 * path  # the failure the placement removes
