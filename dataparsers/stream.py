@@ -102,9 +102,6 @@ class FrameStream:
     tracking_pixels: Optional[int] = None
     """Pixels per frame that NeRF-VO's protocol tracks this dataset at (7-Scenes, TUM, ScanNet: 320x240; Replica:
     640x360); frames with more are tracked downscaled (`TrackerConfig.max_pixels`). None: at their own size."""
-    tracking_highpass_sigma: Optional[float] = None
-    """The high-pass prefilter the tracker's Lucas-Kanade uses on this dataset (`TrackerConfig.klt_highpass_sigma`,
-    pixels at the tracking size): 16 for 7-Scenes, measured there; None: none."""
     skip_bad_frames: bool = False
     """`image_or_skip` returns None (and logs the file and the problem) for a frame that cannot be read."""
     _undistort_maps: Optional[tuple[np.ndarray, np.ndarray]] = field(default=None, repr=False)

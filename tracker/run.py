@@ -38,12 +38,10 @@ class TrackingRun:
 
 
 def tracker_for(stream, config: TrackerConfig) -> Tracker:
-    """A tracker for `stream` (a `dataparsers.stream.FrameStream`): its intrinsics, and `max_pixels` and
-    `klt_highpass_sigma` from the dataset's convention where the config leaves them None."""
+    """A tracker for `stream` (a `dataparsers.stream.FrameStream`): its intrinsics, and `max_pixels` from the
+    dataset's convention where the config leaves it None."""
     if config.max_pixels is None:
         config = replace(config, max_pixels=stream.tracking_pixels or 0)
-    if config.klt_highpass_sigma is None:
-        config = replace(config, klt_highpass_sigma=stream.tracking_highpass_sigma or 0.0)
     return Tracker(config, stream.intrinsics.as_array())
 
 

@@ -51,7 +51,7 @@ class Tracker(EdgeMeasurement, SlidingWindow):
         self.operator = operator or KLTOperator(
             config.klt_window, config.klt_levels, config.forward_backward_px,
             backward_levels=config.klt_backward_levels, guided_levels=config.klt_guided_levels,
-            highpass_sigma=config.klt_highpass_sigma or 0.0)
+            highpass_sigma=config.klt_highpass_sigma)
         self.rng = np.random.default_rng(config.seed)
         B, M = config.removal_window + 1, config.patches_per_frame
         self.capacity = B

@@ -57,5 +57,4 @@ def read_sevenscenes(root: Path) -> FrameStream:
     return FrameStream(
         name=folder.name, root=root, records=records, native_intrinsics=intr,
         depth_scale=1000.0, invalid_depth_values=(0, 65535), tracking_pixels=320 * 240,
-        tracking_highpass_sigma=16.0,
     )

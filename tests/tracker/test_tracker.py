@@ -186,17 +186,6 @@ def test_the_working_size_follows_the_dataset_unless_set(sequence):
     assert tracker_for(replace(sequence, tracking_pixels=None), TrackerConfig()).config.max_pixels == 0
 
 
-def test_the_high_pass_prefilter_follows_the_dataset_unless_set(sequence):
-    from dataclasses import replace
-
-    from tracker.run import tracker_for
-
-    convention = replace(sequence, tracking_highpass_sigma=16.0)
-    assert tracker_for(convention, TrackerConfig()).operator.highpass_sigma == 16.0
-    assert tracker_for(convention, TrackerConfig(klt_highpass_sigma=0.0)).operator.highpass_sigma == 0.0
-    assert tracker_for(replace(sequence, tracking_highpass_sigma=None), TrackerConfig()).operator.highpass_sigma == 0.0
-
-
 def test_guided_frames_track_their_older_pairs_from_corrected_starts(sequence, monkeypatch):
     """With `klt_guided_levels` (the default) the older frames' patches are measured guided (at the base image) from
     the newest pair's homography on most frames, as accurately; with None no frame is."""
