@@ -17,7 +17,6 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
 
 from dataparsers.detect import open_stream
 from dataparsers.synthetic.writer import generate_sequence
@@ -57,16 +56,21 @@ def setting(text: str) -> tuple[str, object]:
     return name, (value if kind is str else kind(float(value)) if kind is int else kind(value))
 
 
-def run_tracker(stream, config: TrackerConfig):
-    images = [stream.image(i) for i in range(len(stream))]  # decode outside the timing, as a camera would
+def track_timed(stream, config: TrackerConfig):
+    """(the trajectory, seconds of tracking): the frames decoded beforehand, outside the timing, as a camera would."""
+    images = [stream.image(i) for i in range(len(stream))]
     tracker = tracker_for(stream, config)
     start = time.perf_counter()
     for record, image in zip(stream.records, images):
         tracker(record.timestamp, image)
     trajectory, _ = tracker.terminate()
-    seconds = time.perf_counter() - start
+    return trajectory, time.perf_counter() - start
+
+
+def run_tracker(stream, config: TrackerConfig):
+    trajectory, seconds = track_timed(stream, config)
     error = ate(trajectory.world_from_cam, stream.gt_poses()).rmse
-    return error, len(images) / seconds, int(trajectory.keyframe.sum()), int(trajectory.lost.sum())
+    return error, len(stream) / seconds, int(trajectory.keyframe.sum()), int(trajectory.lost.sum())
 
 
 def main() -> None:

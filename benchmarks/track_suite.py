@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import resource
 import sys
-import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -24,13 +23,12 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from benchmarks.track_benchmark import setting  # noqa: E402
+from benchmarks.track_benchmark import setting, track_timed  # noqa: E402
 from dataparsers.detect import open_stream  # noqa: E402
 from dataparsers.synthetic.variation import Variation  # noqa: E402
 from dataparsers.synthetic.writer import generate_sequence  # noqa: E402
 from tracker.config import TrackerConfig  # noqa: E402
 from tracker.native_kernels import load_kernels  # noqa: E402
-from tracker.run import tracker_for  # noqa: E402
 from tracker.trajectory_error import ate  # noqa: E402
 from tracker.trajectory_plot import trajectory_top_view  # noqa: E402
 
@@ -114,13 +112,7 @@ def rotation_error_deg(estimate: np.ndarray, gt: np.ndarray) -> float:
 
 
 def track(stream, config: TrackerConfig, plot: Path | None) -> dict:
-    images = [stream.image(i) for i in range(len(stream))]  # decoded outside the timing, as a camera would
-    tracker = tracker_for(stream, config)
-    start = time.perf_counter()
-    for record, image in zip(stream.records, images):
-        tracker(record.timestamp, image)
-    trajectory, _ = tracker.terminate()
-    seconds = time.perf_counter() - start
+    trajectory, seconds = track_timed(stream, config)
     gt = stream.gt_poses()
     error = ate(trajectory.world_from_cam, gt)
     length = path_length(gt)
@@ -130,7 +122,7 @@ def track(stream, config: TrackerConfig, plot: Path | None) -> dict:
                             {"nerfvo-track": error.alignment.points(trajectory.world_from_cam[valid, :3, 3])})
     return dict(ate_cm=100 * error.rmse, percent=100 * error.rmse / max(length, 1e-9), length_m=length,
                 rotation_deg=rotation_error_deg(trajectory.world_from_cam, gt),
-                lost=int(trajectory.lost.sum()), frames=len(images), fps=len(images) / seconds,
+                lost=int(trajectory.lost.sum()), frames=len(stream), fps=len(stream) / seconds,
                 keyframes=int(trajectory.keyframe.sum()))
 
 
