@@ -197,3 +197,34 @@ def test_a_moved_run_evaluates_as_itself_and_a_corrupt_checkpoint_is_one_line(tr
                          cwd=tmp_path)
     assert result.returncode != 0 and "Traceback" not in result.stderr
     assert f"{checkpoint}: not a readable checkpoint" in result.stderr.strip().splitlines()[-1]
+
+
+def test_a_run_exports_as_a_dataset_that_nerfstudios_own_dataparser_reads(trained_run, tmp_path):
+    """nerfvo-export-dataset writes transforms.json; nerfstudio's own dataparser reads back the run's refined poses
+    (after the named OpenCV -> nerfstudio conversion), its depth images and its patch cloud. (Training nerfacto on it
+    is not tested here: nerfacto builds LPIPS, whose AlexNet weights it would download.)"""
+    import torch
+    from nerfstudio.data.dataparsers.nerfstudio_dataparser import NerfstudioDataParserConfig
+
+    from nerfvo_method.conventions import opencv_to_nerfstudio
+    from nerfvo_method.frontend.keyframe_files import read_keyframes, read_pose_table
+
+    run, _ = trained_run
+    out = tmp_path / "dataset"
+    result = run_command(["nerfvo-export-dataset", "--load-config", str(run / "config.yml"), "--output-dir",
+                          str(out)], cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert f"ns-train nerfacto --data {out}" in result.stdout
+    frames, _, refined = read_pose_table(run / "keyframes_refined.txt")
+    expected = {f"frame_{k:06d}.png": opencv_to_nerfstudio(pose)[:3] for k, pose in zip(frames, refined)}
+    parser = NerfstudioDataParserConfig(data=out, orientation_method="none", center_method="none",
+                                        auto_scale_poses=False, train_split_fraction=1.0,
+                                        load_3D_points=True).setup()
+    outputs = parser.get_dataparser_outputs("train")
+    assert len(outputs.image_filenames) == len(expected) >= 3
+    for name, camera_to_world in zip(outputs.image_filenames, outputs.cameras.camera_to_worlds):
+        assert np.allclose(camera_to_world.double().numpy(), expected[name.name], atol=1e-6)
+    patches = sum(int((np.isfinite(k.patch_depth) & (k.patch_depth > 0)).sum()) for k in read_keyframes(run))
+    assert outputs.metadata["points3D_xyz"].shape == (patches, 3)
+    assert torch.isfinite(outputs.metadata["points3D_xyz"]).all()
+    assert len(outputs.metadata["depth_filenames"]) == len(expected)
