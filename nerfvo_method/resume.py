@@ -10,9 +10,7 @@ import shutil
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
-
-from nerfvo_method.frontend.keyframe_files import INDEX, has_keyframes
+from nerfvo_method.frontend.keyframe_files import INDEX, has_keyframes, read_pose_table
 from nerfvo_method.scene_transform import SCENE_TRANSFORM
 
 LOGGER = logging.getLogger(__name__)
@@ -40,7 +38,7 @@ def unfinished_tracking(run_dir: Path) -> Optional[str]:
         return "it holds no keyframes"
     try:
         summary = json.loads(runtime.read_text())
-        rows = len(np.loadtxt(run_dir / "keyframes.txt", comments="#", ndmin=2))
+        rows = len(read_pose_table(run_dir / "keyframes.txt")[0])
     except (OSError, ValueError) as err:
         return f"its tracking files cannot be read ({err})"
     if not summary.get("finished"):

@@ -152,7 +152,7 @@ class NerfVOTrainer(Trainer):
 
         self._log = log_to_run_dir(self.base_dir)
         previous = run_of_checkpoint(self.config.load_dir, self.config.load_checkpoint)
-        if previous is not None and self.pipeline_config_streams():
+        if previous is not None and not self.config.pipeline.datamanager.dataparser.fixed_poses:
             if reuse_tracking(previous, self.base_dir):
                 say(f"nerfvo: resuming from {previous}: its keyframes and poses are reused, not tracked again")
         try:
@@ -162,10 +162,6 @@ class NerfVOTrainer(Trainer):
         except Exception as err:
             self._fail(f"{type(err).__name__}: {err}", keep_traceback=True)
             raise
-
-    def pipeline_config_streams(self) -> bool:
-        """Whether the configuration tracks the sequence (the tracker's poses), rather than taking fixed poses."""
-        return not self.config.pipeline.datamanager.dataparser.fixed_poses
 
     def train_iteration(self, step: int):
         out = super().train_iteration(step)

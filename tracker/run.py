@@ -76,7 +76,7 @@ def track_stream(stream, config: TrackerConfig, out: Path, on_events: Optional[C
                 emit(tracker(record.timestamp, image))
             progress.update(task, completed=i + 1)
             if tracker.gave_up:
-                failed = f"{tracker.initialisation_failure()}; stopped waiting for motion"
+                failed = tracker.initialisation_failure()
                 break
             if (i + 1) % SAVE_EVERY == 0 or time.perf_counter() - saved > SAVE_SECONDS:
                 partial = tracker.trajectory()

@@ -168,7 +168,8 @@ class Tracker(EdgeMeasurement, WindowOptimisation, SlidingWindow):
         if self.initialisations > 0:
             return None
         return (f"the tracker could not initialise in {len(self.timestamps)} frames ({self.static_frames} without "
-                f"motion: a static camera?; {self.textureless_frames} without texture to track)")
+                f"motion: a static camera?; {self.textureless_frames} without texture to track)"
+                + ("; stopped waiting for motion" if self.gave_up else ""))
 
     @property
     def gave_up(self) -> bool:

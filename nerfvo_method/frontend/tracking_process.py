@@ -110,7 +110,7 @@ def _track(stream, config: TrackerConfig, run_dir: Path, fps: Optional[float], o
             for event in tracker(record.timestamp, image) if image is not None else tracker.skip(record.timestamp):
                 put(event)
             if tracker.gave_up:
-                raise DataError(f"{stream.root}: {tracker.initialisation_failure()}; stopped waiting for motion")
+                raise DataError(f"{stream.root}: {tracker.initialisation_failure()}")
             if (i + 1) % PUBLISH_EVERY == 0:
                 snapshot(save=(i + 1) % SAVE_EVERY == 0)
         trajectory, last = tracker.terminate()
