@@ -1,5 +1,6 @@
-"""nerfstudio dataparser registrations (entry points in pyproject.toml), one per layout. `ns-train nerfvo` takes no
-dataparser subcommand; it picks a layout with --pipeline.datamanager.dataparser.format."""
+"""nerfstudio dataparser registrations (entry points in pyproject.toml), one per layout. `ns-train nerfvo` takes one
+of these names as its optional positional argument (`LayoutName` in trainer.py), or the layout as
+--pipeline.datamanager.dataparser.format."""
 
 from __future__ import annotations
 

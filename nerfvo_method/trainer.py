@@ -10,9 +10,10 @@ import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional, Type
+from typing import Literal, Optional, Type
 
 import torch
+import tyro
 
 from nerfstudio.engine.trainer import Trainer, TrainerConfig
 from nerfstudio.utils import writer
@@ -20,12 +21,33 @@ from nerfstudio.utils.misc import step_check
 
 from dataparsers.stream import DataError
 from tracker.signals import exit_code, signal_name, signum_of, stop_signals_as_interrupt
+from nerfvo_method.dataparser import NerfVODataParserConfig
 from nerfvo_method.frontend.run_log import LOG_NAME, log_to_run_dir, say, stop_logging
 from nerfvo_method.profiles import Profile, resolve_profile
+from nerfvo_method.run_location import follow_moved_run
 
 LOGGER = logging.getLogger("nerfvo.trainer")
 FAILED = "failed.txt"
 """Written into a run's folder when the run fails: the reason."""
+
+LayoutName = Literal[
+    "nerfvo-data", "nerfvo-replica", "nerfvo-tum", "nerfvo-scannet", "nerfvo-kitti", "nerfvo-7scenes", "nerfvo-images"
+]
+"""The dataparser names nerfvo registers with nerfstudio (pyproject.toml), each one of its layouts."""
+
+
+def apply_layout(layout: LayoutName, parser: NerfVODataParserConfig) -> None:
+    """Sets the dataparser's format from a dataparser name given as `ns-train nerfvo NAME`; a name and a different
+    --pipeline.datamanager.dataparser.format together are an error."""
+    named = "auto" if layout == "nerfvo-data" else layout.removeprefix("nerfvo-")
+    if named == "auto" or named == parser.format:
+        return
+    if parser.format != "auto":
+        raise SystemExit(
+            f"nerfvo: the layout is given twice: '{layout}' and --pipeline.datamanager.dataparser.format "
+            f"{parser.format}; give one"
+        )
+    parser.format = named
 
 
 @dataclass
@@ -33,6 +55,9 @@ class NerfVOTrainerConfig(TrainerConfig):
     """nerfstudio's trainer configuration with a device profile."""
 
     _target: Type = field(default_factory=lambda: NerfVOTrainer)
+    layout: tyro.conf.Positional[LayoutName] = "nerfvo-data"
+    """The data's layout by its dataparser name, as --pipeline.datamanager.dataparser.format names it; nerfvo reads
+    every sequence itself, so nerfstudio's own dataparsers are not choices."""
     profile: Profile = "auto"
     """'paper': the paper's nerfacto (for CUDA); 'cpu': a shrunken nerfacto that trains usably on a CPU;
     'auto': 'paper' when a GPU is present, else 'cpu'."""
@@ -45,6 +70,7 @@ class NerfVOTrainerConfig(TrainerConfig):
         else:
             resolve_profile(self, self.profile)
         datamanager = self.pipeline.datamanager
+        apply_layout(self.layout, datamanager.dataparser)
         if datamanager.data is not None:  # the --data alias
             datamanager.dataparser.data = datamanager.data
         if datamanager.dataparser.run_dir is None:
@@ -54,6 +80,14 @@ class NerfVOTrainerConfig(TrainerConfig):
             datamanager.dataparser.open()
         except DataError as err:
             raise SystemExit(f"nerfvo: {err}") from None
+
+    def get_base_dir(self) -> Path:
+        """The run's folder: where its config.yml lies when it was loaded from a copied or moved run, else the one
+        its names make (nerfstudio's); ns-viewer and ns-export find the checkpoint and the tracking through it."""
+        stored = super().get_base_dir()
+        if follow_moved_run(self, stored):
+            return super().get_base_dir()
+        return stored
 
     def save_config(self) -> None:
         # ns-train calls this once, after parsing the command line and before training starts.

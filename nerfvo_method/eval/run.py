@@ -18,6 +18,7 @@ from nerfvo_method.eval import mesh_metrics, pictures
 from tracker.trajectory_error import ATE, ate
 from tracker.trajectory_plot import trajectory_top_view
 from nerfvo_method.eval.image_metrics import ImageMetrics
+from nerfvo_method.run_location import as_run_in
 
 
 @dataclass
@@ -66,14 +67,6 @@ def trajectory_scores(gt: np.ndarray, tracked: np.ndarray, refined: np.ndarray, 
         "tracking_all": ate(tracked, gt), "tracking_keyframes": ate(tracked[keyframes], gt[keyframes]),
         "refined_all": ate(refined, gt), "refined_keyframes": ate(refined_keyframes, gt[keyframes]),
     }
-
-
-def as_run_in(config, run_dir: Path):
-    """A loaded config.yml made to read every file of its run from `run_dir` (the folder it lies in), not from the
-    paths stored when it was trained: a copied or moved run evaluates as itself."""
-    config.output_dir, config.experiment_name, config.method_name, config.timestamp = run_dir, "", "", ""
-    config.pipeline.datamanager.dataparser.run_dir = run_dir
-    return config
 
 
 def check_checkpoint(run_dir: Path) -> None:

@@ -58,16 +58,28 @@ def test_train_tracks_then_writes_a_checkpoint(trained_run, tiny_sequence):
     assert config.pipeline.model.log2_hashmap_size == 15
 
 
-def test_export_writes_a_mesh(trained_run, tmp_path):
+def test_export_writes_a_mesh_from_a_moved_run(trained_run, tmp_path):
+    """ns-export reads a moved run from the folder of the config.yml it is given (nerfstudio's own eval_setup would
+    look for the checkpoint at the stored output_dir)."""
     run, _ = trained_run
-    result = run_command(
-        ["ns-export", "tsdf", "--load-config", str(run / "config.yml"), "--output-dir", str(tmp_path),
-         "--resolution", "32", "--downscale-factor", "1", "--texture-method", "tsdf"],
-        cwd=tmp_path,
-    )
+    moved = tmp_path / "moved"
+    shutil.copytree(run, moved)
+    away = run.with_name("away")
+    run.rename(away)  # the stored folder is gone, as after a move; restored for the module's other tests
+    try:
+        result = run_command(
+            ["ns-export", "tsdf", "--load-config", str(moved / "config.yml"), "--output-dir", str(tmp_path / "out"),
+             "--resolution", "32", "--downscale-factor", "1", "--texture-method", "tsdf"],
+            cwd=tmp_path,
+        )
+    finally:
+        away.rename(run)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    assert "nerfvo: tracked" not in result.stdout  # the finished run's tracking is read back, not redone
-    mesh = trimesh.load(tmp_path / "tsdf_mesh.ply", force="mesh")
+    said = result.stdout + result.stderr
+    assert f"reading the run from {moved}" in said and f"(it was written in {run})" in said
+    assert "nerfvo: tracked" not in said  # the finished run's tracking is read back, not redone
+    assert not run.with_name("moved").exists()  # nothing was written at the stored place
+    mesh = trimesh.load(tmp_path / "out" / "tsdf_mesh.ply", force="mesh")
     assert len(mesh.vertices) > 0 and np.isfinite(mesh.vertices).all()
 
 
