@@ -1,12 +1,13 @@
-"""`nerfvo-export-dataset --load-config RUN/config.yml --output-dir OUT`: a run's keyframes as a nerfstudio dataset,
-so that any nerfstudio method trains from nerfvo's poses (`ns-train nerfacto --data OUT`).
+"""`nerfvo-export-dataset --load-config RUN/config.yml --output-dir OUT`: a run as a nerfstudio dataset, so that any
+nerfstudio method trains from nerfvo's poses (`ns-train nerfacto --data OUT`).
 
-    OUT/transforms.json        PINHOLE intrinsics, one frame per keyframe: file_path, transform_matrix (camera-to-world,
-                               nerfstudio's OpenGL axes, the tracker's world and scale), depth_file_path where every
-                               keyframe has a dense prior; applied_transform (identity: the tracker's world is kept);
-                               ply_file_path
-    OUT/images/frame_NNNNNN.png  the keyframe images (NNNNNN: the stream position)
-    OUT/depth/frame_NNNNNN.png   the dense prior's z-depth, uint16 in thousandths of the tracker's unit
+    OUT/transforms.json        PINHOLE intrinsics, one frame per keyframe (or per tracked frame): file_path,
+                               transform_matrix (camera-to-world, nerfstudio's OpenGL axes, the tracker's world and
+                               scale), depth_file_path where every frame has a dense prior; applied_transform
+                               (identity: the tracker's world is kept); ply_file_path
+    OUT/images/frame_NNNNNN.png  the images (NNNNNN: the stream position); images_2/, images_4/ at 1/2 and 1/4 size
+    OUT/depth/frame_NNNNNN.png   the dense prior's z-depth, uint16 in thousandths of the tracker's unit; depths_2/,
+                               depths_4/ subsampled
     OUT/sparse_pc.ply          the tracker's patches, in the world, coloured from their keyframes
 """
 
@@ -15,7 +16,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Iterable, Iterator, Literal, Optional, Sequence
 
 import cv2
 import numpy as np
@@ -23,14 +24,39 @@ import tyro
 
 from nerfvo_method.conventions import opencv_to_nerfstudio
 from nerfvo_method.frontend.keyframe_files import read_keyframes, read_pose_table
+from tracker.trajectory_io import read_lost_timestamps, read_tum
 
 DEPTH_SCALE = 1000.0
 """uint16 depth value per unit of the tracker's scale (nerfstudio's default depth_unit_scale_factor is 1e-3)."""
+DOWNSCALES = (2, 4)
+"""The downscaled image copies written beside images/ (images_2/, images_4/), as ns-process-data writes them."""
+
+
+@dataclass(frozen=True)
+class DatasetFrame:
+    """One frame of the dataset: its stream position, time, camera-to-world (OpenCV axes), image, optional prior."""
+
+    position: int
+    timestamp: float
+    world_from_cam: np.ndarray  # (4, 4)
+    image: np.ndarray  # (H, W, 3) uint8 RGB
+    depth: Optional[np.ndarray] = None  # (H, W) z-depth, the tracker's unit
+
+
+def parse_frames(frames: str) -> Optional[int]:
+    """'keyframes' -> None; 'all' -> 1; 'every-N' -> N (every N-th tracked frame)."""
+    if frames == "keyframes":
+        return None
+    if frames == "all":
+        return 1
+    if frames.startswith("every-") and frames[6:].isdigit() and int(frames[6:]) >= 1:
+        return int(frames[6:])
+    raise SystemExit(f"--frames {frames}: expected 'keyframes', 'all' or 'every-N' (N a whole number, 1 or more)")
 
 
 @dataclass
 class ExportDatasetArgs:
-    """Writes a run's keyframes, poses, dense priors and patches as a nerfstudio dataset (transforms.json)."""
+    """Writes a run's frames, poses, dense priors and patches as a nerfstudio dataset (transforms.json)."""
 
     load_config: Path
     """The run's config.yml (the files beside it are read; the run need not be where it was made)."""
@@ -38,6 +64,8 @@ class ExportDatasetArgs:
     """Folder for the dataset (created)."""
     poses: Literal["refined", "tracking"] = "refined"
     """'refined': the poses after the joint pose optimisation (the last checkpoint's); 'tracking': the tracker's."""
+    frames: str = "keyframes"
+    """'keyframes' (with their depth priors), 'all' tracked frames, or 'every-N' (every N-th tracked frame)."""
 
 
 def patch_points(keyframe) -> tuple[np.ndarray, np.ndarray]:
@@ -53,62 +81,129 @@ def patch_points(keyframe) -> tuple[np.ndarray, np.ndarray]:
     return world, keyframe.image[px[:, 1], px[:, 0]]
 
 
-def export_dataset(run_dir: Path, out: Path, poses: str = "refined") -> Path:
-    """Writes the dataset of the run in `run_dir` to `out`; returns the path of transforms.json."""
-    import open3d as o3d
-
-    run_dir, out = Path(run_dir), Path(out)
+def run_keyframes(run_dir: Path) -> list:
+    """The run's keyframes; SystemExit naming the folder where it has none."""
     try:
         keyframes = read_keyframes(run_dir)
     except (OSError, ValueError) as err:
         raise SystemExit(f"nerfvo-export-dataset: {run_dir}: no keyframes to export ({err})") from None
     if not keyframes:
         raise SystemExit(f"nerfvo-export-dataset: {run_dir / 'keyframes.txt'}: no keyframes")
+    return keyframes
+
+
+def keyframe_frames(run_dir: Path, keyframes: list, poses: str) -> list[DatasetFrame]:
+    """The keyframes at their tracked or refined poses, with their dense priors where every keyframe has one."""
     world_from_cam = {k.frame_index: k.world_from_cam for k in keyframes}
-    refined = run_dir / "keyframes_refined.txt"
+    refined = Path(run_dir) / "keyframes_refined.txt"
     if poses == "refined" and refined.is_file():
         frames, _, refined_poses = read_pose_table(refined)
         world_from_cam.update({int(k): pose for k, pose in zip(frames, refined_poses)})
     with_depth = all(k.prior is not None for k in keyframes)
-    (out / "images").mkdir(parents=True, exist_ok=True)
-    if with_depth:
-        (out / "depth").mkdir(exist_ok=True)
-    fx, fy, cx, cy = np.asarray(keyframes[0].intrinsics, np.float64)[:4]
-    h, w = keyframes[0].image.shape[:2]
-    frames_out, points, colours = [], [], []
-    for keyframe in keyframes:
-        name = f"frame_{keyframe.frame_index:06d}.png"
-        cv2.imwrite(str(out / "images" / name), cv2.cvtColor(keyframe.image, cv2.COLOR_RGB2BGR))
-        frame = {"file_path": f"images/{name}",
-                 "transform_matrix": opencv_to_nerfstudio(world_from_cam[keyframe.frame_index]).tolist(),
-                 "timestamp": keyframe.timestamp}
-        if with_depth:
-            depth = np.nan_to_num(keyframe.prior.depth, nan=0.0, posinf=0.0, neginf=0.0)
-            cv2.imwrite(str(out / "depth" / name), np.clip(depth * DEPTH_SCALE + 0.5, 0, 65535).astype(np.uint16))
-            frame["depth_file_path"] = f"depth/{name}"
-        frames_out.append(frame)
-        xyz, rgb = patch_points(keyframe)
-        points.append(xyz)
-        colours.append(rgb)
+    return [DatasetFrame(k.frame_index, k.timestamp, world_from_cam[k.frame_index], k.image,
+                         k.prior.depth if with_depth else None) for k in keyframes]
+
+
+def tracked_frames(run_dir: Path, stream, poses: str, every: int) -> Iterator[DatasetFrame]:
+    """Every `every`-th frame of `stream` with a tracked pose (lost frames left out), read one at a time; the poses
+    from trajectory_refined.txt ('refined', where it exists) or trajectory_tracking.txt."""
+    run_dir = Path(run_dir)
+    path = run_dir / "trajectory_refined.txt"
+    if poses != "refined" or not path.is_file():
+        path = run_dir / "trajectory_tracking.txt"
+    if not path.is_file():
+        raise SystemExit(f"nerfvo-export-dataset: {path}: missing (the run never tracked a frame)")
+    timestamps, world_from_cam = read_tum(path)
+    lost = read_lost_timestamps(run_dir / "trajectory_tracking.txt")
+    for position in range(0, min(len(timestamps), len(stream)), every):
+        if np.any(np.abs(lost - timestamps[position]) < 1e-6):
+            continue
+        yield DatasetFrame(position, float(timestamps[position]), world_from_cam[position], stream.image(position))
+
+
+def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[DatasetFrame], keyframes: list) -> Path:
+    """Writes `frames` (images, depth where each has it, poses), PINHOLE intrinsics (fx, fy, cx, cy, OpenCV pixel
+    centres) and the keyframes' patches as a nerfstudio dataset in `out`; returns the path of transforms.json."""
+    import open3d as o3d
+
+    out = Path(out)
+    fx, fy, cx, cy = (float(v) for v in intrinsics[:4])
+    for folder in ("images", *(f"images_{f}" for f in DOWNSCALES)):
+        (out / folder).mkdir(parents=True, exist_ok=True)
+    written: list[dict] = []
+    size = None
+    for frame in frames:
+        name = f"frame_{frame.position:06d}.png"
+        bgr = cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR)
+        size = bgr.shape[1], bgr.shape[0]
+        cv2.imwrite(str(out / "images" / name), bgr)
+        for factor in DOWNSCALES:
+            # nerfstudio reads images_F/ for --downscale-factor F and scales the intrinsics by 1 / F.
+            small = cv2.resize(bgr, (size[0] // factor, size[1] // factor), interpolation=cv2.INTER_AREA)
+            cv2.imwrite(str(out / f"images_{factor}" / name), small)
+        entry = {"file_path": f"images/{name}", "transform_matrix": opencv_to_nerfstudio(frame.world_from_cam).tolist(),
+                 "timestamp": frame.timestamp}
+        if frame.depth is not None:
+            depth = np.nan_to_num(frame.depth, nan=0.0, posinf=0.0, neginf=0.0)
+            depth = np.clip(depth * DEPTH_SCALE + 0.5, 0, 65535).astype(np.uint16)
+            for factor in (1, *DOWNSCALES):  # depth/, then depths_F/ (nerfstudio's name for the downscaled depth)
+                folder = out / ("depth" if factor == 1 else f"depths_{factor}")
+                folder.mkdir(exist_ok=True)
+                small = depth[::factor, ::factor][: size[1] // factor, : size[0] // factor]
+                cv2.imwrite(str(folder / name), small)
+            entry["depth_file_path"] = f"depth/{name}"
+        written.append(entry)
+    if not written:
+        raise SystemExit(f"nerfvo-export-dataset: no frames to write to {out} (every frame lost?)")
+    points, colours = zip(*(patch_points(k) for k in keyframes))
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.concatenate(points)))
     cloud.colors = o3d.utility.Vector3dVector(np.concatenate(colours).astype(np.float64) / 255.0)
     o3d.io.write_point_cloud(str(out / "sparse_pc.ply"), cloud)
     transforms = {
-        "camera_model": "PINHOLE", "w": int(w), "h": int(h), "fl_x": float(fx), "fl_y": float(fy),
+        "camera_model": "PINHOLE", "w": int(size[0]), "h": int(size[1]), "fl_x": fx, "fl_y": fy,
         # nerfstudio's pixel centres are at half-integers, OpenCV's at integers.
-        "cx": float(cx) + 0.5, "cy": float(cy) + 0.5,
-        "applied_transform": np.eye(4)[:3].tolist(), "ply_file_path": "sparse_pc.ply", "frames": frames_out,
+        "cx": cx + 0.5, "cy": cy + 0.5,
+        # The tracker's world and scale are kept: transform_matrix is the trajectory files' pose, in nerfstudio's axes.
+        "applied_transform": np.eye(4)[:3].tolist(), "applied_scale": 1.0,
+        "ply_file_path": "sparse_pc.ply", "frames": written,
     }
     path = out / "transforms.json"
     path.write_text(json.dumps(transforms, indent=2) + "\n")
     return path
 
 
+def export_dataset(run_dir: Path, out: Path, poses: str = "refined", frames: str = "keyframes",
+                   stream=None) -> Path:
+    """Writes the dataset of the run in `run_dir` to `out`: its keyframes, or its tracked frames read from `stream`
+    (the run's frame stream, opened from its config.yml where not given). Returns the path of transforms.json."""
+    run_dir = Path(run_dir)
+    every = parse_frames(frames)
+    keyframes = run_keyframes(run_dir)
+    if every is None:
+        chosen: Iterable[DatasetFrame] = keyframe_frames(run_dir, keyframes, poses)
+    else:
+        stream = stream if stream is not None else _stream_of(run_dir)
+        chosen = tracked_frames(run_dir, stream, poses, every)
+    return write_dataset(out, np.asarray(keyframes[0].intrinsics, np.float64), chosen, keyframes)
+
+
+def _stream_of(run_dir: Path):
+    import yaml
+
+    from dataparsers.stream import DataError
+
+    config = yaml.load((run_dir / "config.yml").read_text(), Loader=yaml.Loader)
+    try:
+        return config.pipeline.datamanager.dataparser.open()
+    except DataError as err:
+        raise SystemExit(f"nerfvo-export-dataset: the run's frames cannot be read: {err}") from None
+
+
 def entrypoint() -> None:
     args = tyro.cli(ExportDatasetArgs)
     if not args.load_config.is_file():
         raise SystemExit(f"nerfvo-export-dataset: {args.load_config}: no such config.yml")
-    path = export_dataset(args.load_config.parent, args.output_dir, args.poses)
+    path = export_dataset(args.load_config.parent, args.output_dir, args.poses, args.frames)
     count = len(json.loads(path.read_text())["frames"])
     print(f"wrote {count} frames to {path}; next: ns-train nerfacto --data {args.output_dir}")
 

@@ -138,6 +138,11 @@ class NerfVOTrainer(Trainer):
             say("nerfvo: mapping iterations done; waiting for the tracker to finish the sequence")
         self.pipeline.datamanager.finish()
         self.pipeline.live_view.update(step=self.step, force=True)
+        if self.config.max_num_iterations == 0:
+            # Tracking only (nerfvo-process without --refine): nerfstudio's console stats need a step and a
+            # non-zero iteration count that no training iteration has set.
+            writer.GLOBAL_BUFFER.setdefault("step", self.step)
+            writer.GLOBAL_BUFFER["max_iter"] = max(1, writer.GLOBAL_BUFFER.get("max_iter", 0))
         super()._after_train()
 
     def _init_viewer_state(self) -> None:

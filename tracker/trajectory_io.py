@@ -69,6 +69,10 @@ def interpolate_world_from_cam(a: np.ndarray, b: np.ndarray, fraction) -> np.nda
     return out.reshape(shape + (4, 4))
 
 
+LOST_PREFIX = "# tracking lost (poses coasted) at timestamps:"
+"""The comment line of a TUM file that lists the frames whose tracking was lost."""
+
+
 def write_tum(path: Path, timestamps: np.ndarray, world_from_cam: np.ndarray,
               lost: Optional[np.ndarray] = None) -> None:
     """TUM format: `timestamp tx ty tz qx qy qz qw` per line, camera-to-world. Lost frames are listed in a comment
@@ -77,7 +81,7 @@ def write_tum(path: Path, timestamps: np.ndarray, world_from_cam: np.ndarray,
     path.parent.mkdir(parents=True, exist_ok=True)
     lines = []
     if lost is not None and lost.any():
-        lines.append("# tracking lost (poses coasted) at timestamps: " + " ".join(f"{t:.6f}" for t in timestamps[lost]))
+        lines.append(LOST_PREFIX + " " + " ".join(f"{t:.6f}" for t in timestamps[lost]))
     for t, fields in zip(timestamps, pose_fields(world_from_cam)):
         lines.append(f"{t:.6f} " + " ".join(f"{v:.9f}" for v in fields))
     write_lines_atomically(path, lines)
@@ -89,6 +93,14 @@ def write_lines_atomically(path: Path, lines: list[str]) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text("\n".join(lines) + ("\n" if lines else ""))
     tmp.replace(path)
+
+
+def read_lost_timestamps(path: Path) -> np.ndarray:
+    """The timestamps that `write_tum` listed as lost in a TUM file (empty where none were)."""
+    for line in Path(path).read_text().splitlines():
+        if line.startswith(LOST_PREFIX):
+            return np.array([float(t) for t in line[len(LOST_PREFIX):].split()])
+    return np.zeros(0)
 
 
 def read_tum(path: Path) -> tuple[np.ndarray, np.ndarray]:

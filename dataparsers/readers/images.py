@@ -34,19 +34,34 @@ def read_calibration(path: Path, width: int, height: int) -> Intrinsics:
     return intrinsics_from(path, width, height, fx, fy, cx, cy, distortion)
 
 
+GUESSED_FOV_DEGREES = 65.0
+"""The horizontal field of view of the calibration the missing-calibration message proposes (a phone's main camera)."""
+
+
+def missing_calibration(root: Path, width: int, height: int) -> DataError:
+    """The error for frames without a calibration: how to give one, and a field-of-view guess to start from."""
+    import math
+
+    f = width / (2 * math.tan(math.radians(GUESSED_FOV_DEGREES) / 2))
+    return DataError(
+        f"{root}: no calibration file. Put a calib.txt beside the frames (one line, in pixels: fx fy cx cy "
+        f"[k1 k2 p1 p2 [k3]]) or give --calibration FILE. OpenCV's calibrateCamera on a chessboard gives one; "
+        f"for a first try, a {width}x{height} camera with a {GUESSED_FOV_DEGREES:.0f} degree horizontal field of "
+        f"view is: {f:.1f} {f:.1f} {width / 2:.1f} {height / 2:.1f}"
+    )
+
+
 def read_images(root: Path, calibration: Optional[Path] = None) -> FrameStream:
     root = Path(root)
     calibration = calibration or find_calibration(root)
-    if calibration is None:
-        raise DataError(
-            f"{root}: no calibration file (fx fy cx cy [k1 k2 p1 p2 [k3]]); put a calib.txt beside the frames"
-        )
     if root.is_file():
         return _read_video(root, calibration)
     images = images_in(root)
     if not images:
         raise DataError(f"{root}: no images")
     width, height = image_size(images[0])
+    if calibration is None:
+        raise missing_calibration(root, width, height)
     numbers = [_number_or_none(p) for p in images]
     use_numbers = all(n is not None for n in numbers) and len(set(numbers)) == len(numbers)
     if use_numbers:
@@ -66,7 +81,7 @@ def _number_or_none(path: Path) -> Optional[int]:
     return int(digits[-1]) if digits else None
 
 
-def _read_video(path: Path, calibration: Path) -> FrameStream:
+def _read_video(path: Path, calibration: Optional[Path]) -> FrameStream:
     capture = cv2.VideoCapture(str(path))
     try:
         if not capture.isOpened():
@@ -78,6 +93,8 @@ def _read_video(path: Path, calibration: Path) -> FrameStream:
     if not ok or count <= 0:
         raise DataError(f"{path}: the video has no decodable frames")
     height, width = frame.shape[:2]
+    if calibration is None:
+        raise missing_calibration(path, width, height)
     records = [FrameRecord(float(i), path, video_index=i) for i in range(count)]
     return FrameStream(
         name=path.stem, root=path, records=records, native_intrinsics=read_calibration(calibration, width, height)

@@ -113,6 +113,11 @@ def test_video_with_calibration(layouts, tmp_path):
     assert stream.native_intrinsics.distortion == (0.1, -0.05, 0.0, 0.0)
     frames = [image for _, image in stream]
     assert len(frames) == len(cam_images) and frames[5].shape == (48, 64, 3)
+    (tmp_path / "clip.txt").unlink()
+    # Without one, the message says how to give it and proposes a 65 degree field of view at the video's size.
+    with pytest.raises(DataError, match=r"clip.avi: no calibration file.*calib.txt.*--calibration FILE.*64x48.*"
+                                        r"50\.2 50\.2 32\.0 24\.0"):
+        open_stream(video)
 
 
 @pytest.mark.parametrize(

@@ -1,0 +1,102 @@
+"""`nerfvo-process DATA OUT`: nerfstudio's COLMAP-free front end. Tracks a sequence (a video, an image folder with
+calib.txt, any dataset the project reads), optionally refines the keyframe poses with nerfvo's mapping, and writes a
+nerfstudio dataset that any method trains on (`ns-train nerfacto --data OUT`).
+
+    OUT/transforms.json, images/, images_2/, images_4/, depth/, sparse_pc.ply   the dataset (dataset_export.py)
+    OUT/nerfvo/                                                                  the nerfvo run it came from
+                                                                                 (config.yml, trajectories, keyframes)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import tyro
+
+from dataparsers.selection import FrameSelection
+from tracker.config import TrackerConfig
+from nerfvo_method.dense.stage import DenseStageConfig
+
+RUN_FOLDER = "nerfvo"
+"""The nerfvo run's folder inside OUT (config.yml, keyframes, trajectories: ns-viewer and nerfvo-eval read it)."""
+
+
+@dataclass
+class ProcessArgs:
+    """Tracks a sequence and writes it as a nerfstudio dataset with nerfvo's poses (no COLMAP)."""
+
+    data: tyro.conf.Positional[Path]
+    """Video file, image folder (with calib.txt: fx fy cx cy [k1 k2 p1 p2 [k3]]) or dataset folder."""
+    output_dir: tyro.conf.Positional[Path]
+    """Folder for the dataset (created)."""
+    frames: str = "keyframes"
+    """Frames written: 'keyframes' (with their depth priors), 'all' tracked frames, or 'every-N'."""
+    refine: int = 0
+    """Mapping iterations that refine the keyframe poses (the joint pose optimisation); 0: the tracker's poses."""
+    selection: tyro.conf.OmitArgPrefixes[FrameSelection] = field(default_factory=FrameSelection)
+    """Which frames are read (--format, --calibration, --start, --end, --stride, --resize, --skip-bad-frames)."""
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    """The tracker's settings."""
+    dense: DenseStageConfig = field(default_factory=DenseStageConfig)
+    """The dense prior of each keyframe (its depth is written as depth/)."""
+
+
+def run_config(args: ProcessArgs):
+    """The `ns-train nerfvo` configuration that tracks (and with --refine maps) args.data into OUT/nerfvo."""
+    from nerfvo_method.method import build_method
+
+    config = build_method().config
+    config.output_dir, config.experiment_name, config.timestamp = Path(args.output_dir), "", ""
+    config.method_name = RUN_FOLDER
+    config.max_num_iterations = args.refine
+    config.steps_per_save = max(args.refine, 1)
+    config.vis = "tensorboard"
+    datamanager = config.pipeline.datamanager
+    for item in dataclasses.fields(FrameSelection):
+        setattr(datamanager.dataparser, item.name, getattr(args.selection, item.name))
+    datamanager.dataparser.data = Path(args.data)
+    datamanager.tracker, datamanager.dense = args.tracker, args.dense
+    return config
+
+
+def process(args: ProcessArgs, console) -> Path:
+    """Runs the tracking (and mapping) and writes the dataset; returns the path of transforms.json."""
+    from nerfstudio.scripts.train import train_loop
+
+    from nerfvo_method.dataset_export import export_dataset, parse_frames
+    from tracker.trajectory_io import read_lost_timestamps
+
+    parse_frames(args.frames)  # a wrong --frames fails before tracking, not after
+    started = time.perf_counter()
+    config = run_config(args)
+    run_dir = config.get_base_dir()
+    config.save_config()  # resolves the profile and opens the data: a data error is one line here
+    train_loop(local_rank=0, world_size=1, config=config)
+    tracked = time.perf_counter() - started
+    runtime = json.loads((run_dir / "runtime_tracking.json").read_text())
+    lost = read_lost_timestamps(run_dir / "trajectory_tracking.txt")
+    path = export_dataset(run_dir, args.output_dir, "refined" if args.refine > 0 else "tracking", args.frames)
+    written = len(json.loads(path.read_text())["frames"])
+    console.print(
+        f"nerfvo-process: {written} frames written to {path} ({runtime['tracking_frames']} tracked at "
+        f"{runtime['tracking_fps']:.1f} fps, {runtime['keyframes']} keyframes, {len(lost)} lost"
+        + (f": timestamps {' '.join(f'{t:g}' for t in lost[:20])}{' ...' if len(lost) > 20 else ''}" if len(lost) else "")
+        + f"); {time.perf_counter() - started:.0f} s in all "
+        f"({tracked:.0f} s tracking{' and mapping' if args.refine else ''})\n"
+        f"next: ns-train nerfacto --data {args.output_dir}"
+    )
+    return path
+
+
+def entrypoint() -> None:
+    from rich.console import Console
+
+    raise SystemExit(0 if process(tyro.cli(ProcessArgs), Console()) else 1)
+
+
+if __name__ == "__main__":
+    entrypoint()

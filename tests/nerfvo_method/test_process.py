@@ -1,0 +1,76 @@
+"""`nerfvo-process DATA OUT`: a sequence in, a nerfstudio dataset out, which nerfstudio's own dataparser reads at
+nerfvo's poses and on which stock nerfacto trains."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import run_command
+
+
+@pytest.fixture(scope="module")
+def processed(tiny_sequence, tmp_path_factory):
+    out = tmp_path_factory.mktemp("processed") / "dataset"
+    result = run_command(["nerfvo-process", str(tiny_sequence), str(out), "--frames", "all", "--refine", "2"],
+                         cwd=out.parent)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    return out, result
+
+
+def test_every_tracked_frame_is_written_at_its_refined_pose(processed):
+    from nerfstudio.data.dataparsers.nerfstudio_dataparser import NerfstudioDataParserConfig
+
+    from nerfvo_method.conventions import opencv_to_nerfstudio
+    from tracker.trajectory_io import read_lost_timestamps, read_tum
+
+    out, result = processed
+    run = out / "nerfvo"
+    assert f"next: ns-train nerfacto --data {out}" in result.stdout
+    assert (run / "config.yml").is_file() and list((run / "nerfstudio_models").glob("step-*.ckpt"))
+    timestamps, refined = read_tum(run / "trajectory_refined.txt")
+    lost = read_lost_timestamps(run / "trajectory_tracking.txt")
+    kept = [i for i, t in enumerate(timestamps) if not np.any(np.abs(lost - t) < 1e-6)]
+    transforms = json.loads((out / "transforms.json").read_text())
+    assert len(transforms["frames"]) == len(kept) == 12 - len(lost)
+    assert "depth_file_path" not in transforms["frames"][0]  # priors exist for keyframes only
+    # nerfstudio's dataparser at --downscale-factor 2 reads images_2/ and halves the intrinsics.
+    parser = NerfstudioDataParserConfig(data=out, orientation_method="none", center_method="none",
+                                        auto_scale_poses=False, train_split_fraction=1.0, downscale_factor=2,
+                                        load_3D_points=True).setup()
+    outputs = parser.get_dataparser_outputs("train")
+    assert all(name.parent.name == "images_2" and name.is_file() for name in outputs.image_filenames)
+    assert float(outputs.cameras.fx[0]) == pytest.approx(transforms["fl_x"] / 2)
+    for i, camera_to_world in zip(kept, outputs.cameras.camera_to_worlds):
+        assert np.allclose(camera_to_world.double().numpy(), opencv_to_nerfstudio(refined[i])[:3], atol=1e-6)
+    assert outputs.metadata["points3D_xyz"].shape[0] > 0
+
+
+def test_stock_nerfacto_trains_on_the_dataset(processed, tmp_path):
+    """nerfacto builds LPIPS, whose AlexNet weights torchvision would download: the test creates them (random)."""
+    import torch
+    import torchvision
+
+    from nerfvo_method.offline import alexnet_weights_path
+
+    torch_home = tmp_path / "torch"
+    weights = torch_home / "hub" / alexnet_weights_path().relative_to(torch.hub.get_dir())  # $TORCH_HOME/hub
+    weights.parent.mkdir(parents=True)
+    torch.save(torchvision.models.alexnet().state_dict(), weights)
+    out, _ = processed
+    result = run_command(["ns-train", "nerfacto", "--data", str(out), "--output-dir", str(tmp_path / "runs"),
+                          "--max-num-iterations", "2", "--vis", "tensorboard", "--machine.device-type", "cpu",
+                          "--mixed-precision", "False", "--pipeline.datamanager.images-on-gpu", "False"],
+                         cwd=tmp_path, env_extra={"TORCH_HOME": str(torch_home)})
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert list((tmp_path / "runs").rglob("step-*.ckpt"))
+
+
+def test_a_wrong_frames_choice_fails_before_tracking(tiny_sequence, tmp_path):
+    result = run_command(["nerfvo-process", str(tiny_sequence), str(tmp_path / "out"), "--frames", "every-0"],
+                         cwd=tmp_path)
+    assert result.returncode != 0 and "Traceback" not in result.stderr
+    assert "--frames every-0: expected 'keyframes', 'all' or 'every-N'" in result.stderr
+    assert not (tmp_path / "out").exists()
