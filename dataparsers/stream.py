@@ -11,13 +11,11 @@ from typing import Iterator, Optional, Sequence
 import cv2
 import numpy as np
 
+from dataparsers.errors import DataError
 from dataparsers.image_files import read_image
+from dataparsers.video import SequentialVideo
 
 LOGGER = logging.getLogger(__name__)
-
-
-class DataError(Exception):
-    """A sequence cannot be read. The message names the file and the problem."""
 
 
 @dataclass(frozen=True)
@@ -105,7 +103,7 @@ class FrameStream:
     skip_bad_frames: bool = False
     """`image_or_skip` returns None (and logs the file and the problem) for a frame that cannot be read."""
     _undistort_maps: Optional[tuple[np.ndarray, np.ndarray]] = field(default=None, repr=False)
-    _video: Optional["_SequentialVideo"] = field(default=None, repr=False)
+    _video: Optional[SequentialVideo] = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if not self.records:
@@ -165,7 +163,7 @@ class FrameStream:
     def _read_raw(self, record: FrameRecord) -> np.ndarray:
         if record.video_index is not None:
             if self._video is None or self._video.path != record.image_path:
-                self._video = _SequentialVideo(record.image_path)
+                self._video = SequentialVideo(record.image_path)
             return self._video.read(record.video_index)
         if not record.image_path.is_file():
             raise DataError(f"{record.image_path}: image listed but missing")
@@ -230,24 +228,6 @@ class FrameStream:
         """Yields (timestamp, image) in order."""
         for i, record in enumerate(self.records):
             yield record.timestamp, self.image(i)
-
-
-class _SequentialVideo:
-    """An open video that reads frames in order cheaply and seeks only when asked for another frame."""
-
-    def __init__(self, path: Path):
-        self.path = path
-        self.capture = cv2.VideoCapture(str(path))
-        self.next_index = 0
-
-    def read(self, index: int) -> np.ndarray:
-        if index != self.next_index:
-            self.capture.set(cv2.CAP_PROP_POS_FRAMES, index)
-        ok, frame = self.capture.read()
-        self.next_index = index + 1
-        if not ok or frame is None:
-            raise DataError(f"{self.path}: cannot decode frame {index} of the video")
-        return frame[..., ::-1]
 
 
 def read_numbers(path: Path, counts: Sequence[int]) -> np.ndarray:

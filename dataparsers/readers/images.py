@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Optional
 
-import cv2
 
 from dataparsers.readers.common import image_size, images_in
 from dataparsers.stream import DataError, FrameRecord, FrameStream, Intrinsics, intrinsics_from, read_numbers
@@ -82,20 +81,14 @@ def _number_or_none(path: Path) -> Optional[int]:
 
 
 def _read_video(path: Path, calibration: Optional[Path]) -> FrameStream:
-    capture = cv2.VideoCapture(str(path))
-    try:
-        if not capture.isOpened():
-            raise DataError(f"{path}: cannot open the video")
-        count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
-        ok, frame = capture.read()
-    finally:
-        capture.release()
-    if not ok or count <= 0:
-        raise DataError(f"{path}: the video has no decodable frames")
-    height, width = frame.shape[:2]
+    """A video's frames at their presentation times in seconds (PyAV), so that a variable frame rate is kept."""
+    from dataparsers.video import index_video
+
+    index = index_video(path)
     if calibration is None:
-        raise missing_calibration(path, width, height)
-    records = [FrameRecord(float(i), path, video_index=i) for i in range(count)]
+        raise missing_calibration(path, index.width, index.height)
+    records = [FrameRecord(float(t), path, video_index=i) for i, t in enumerate(index.seconds)]
     return FrameStream(
-        name=path.stem, root=path, records=records, native_intrinsics=read_calibration(calibration, width, height)
+        name=path.stem, root=path, records=records,
+        native_intrinsics=read_calibration(calibration, index.width, index.height),
     )

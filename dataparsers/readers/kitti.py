@@ -1,5 +1,6 @@
 """KITTI odometry: `image_0/` (or `image_l/`) PNGs, `calib.txt` (P0, with or without the 'P0:' label), and
-`poses.txt` (or `../../poses/XX.txt`), 3x4 camera-to-world per line."""
+`poses.txt` (or `../../poses/XX.txt`), 3x4 camera-to-world per line; `times.txt` (seconds per frame), where
+present, gives the timestamps, else the frame numbers do."""
 
 from __future__ import annotations
 
@@ -36,6 +37,16 @@ def _poses_file(root: Path) -> Optional[Path]:
     return None
 
 
+def _read_times(path: Path, count: int) -> Optional[np.ndarray]:
+    """KITTI's times.txt (seconds per frame number, one a line), or None where the sequence has none."""
+    if not path.is_file():
+        return None
+    times = np.array(parse_floats(path.read_text().split(), str(path)))
+    if len(times) == 0 or np.any(np.diff(times) <= 0):
+        raise DataError(f"{path}: expected one increasing time in seconds per frame")
+    return times
+
+
 def read_kitti(root: Path) -> FrameStream:
     root = Path(root)
     folder = next(root / f for f in IMAGE_FOLDERS if (root / f).is_dir())
@@ -52,6 +63,7 @@ def read_kitti(root: Path) -> FrameStream:
         if any(len(r) != 12 for r in rows):
             raise DataError(f"{poses_path}: every line must hold 12 numbers (a 3x4 camera-to-world)")
         poses = np.array([parse_floats(r, str(poses_path)) for r in rows]).reshape(-1, 3, 4)
+    times = _read_times(root / "times.txt", len(images))
     records = []
     for image in images:
         number = frame_number(image)
@@ -60,5 +72,7 @@ def read_kitti(root: Path) -> FrameStream:
             if number >= len(poses):
                 raise DataError(f"{image}: frame {number} has no line in {poses_path}")
             pose = check_pose(np.vstack([poses[number], [0, 0, 0, 1]]), f"{poses_path} line {number + 1}")
-        records.append(FrameRecord(float(number), image, None, pose))
+        if times is not None and number >= len(times):
+            raise DataError(f"{image}: frame {number} has no line in {root / 'times.txt'}")
+        records.append(FrameRecord(float(number) if times is None else float(times[number]), image, None, pose))
     return FrameStream(name=root.name, root=root, records=records, native_intrinsics=intr)

@@ -199,3 +199,20 @@ def test_shared_kitti():
     assert np.allclose(poses[0], np.eye(4), atol=1e-6)
     assert np.linalg.norm(poses[-1][:3, 3] - poses[0][:3, 3]) > 30  # about 60 m of driving, forward (+z)
     assert poses[-1][2, 3] > 30
+
+
+def test_kitti_times_give_the_timestamps(layouts, tmp_path):
+    import shutil
+
+    root = tmp_path / "00"
+    shutil.copytree(layouts["kitti"], root)
+    count = len(list((root / "image_0").glob("*.png")))
+    times = 0.103 * np.arange(count) + 0.5
+    np.savetxt(root / "times.txt", times)
+    assert np.allclose([r.timestamp for r in open_stream(root).records], times)
+    np.savetxt(root / "times.txt", times[::-1])
+    with pytest.raises(DataError, match="times.txt: expected one increasing time"):
+        open_stream(root)
+    np.savetxt(root / "times.txt", times[:3])
+    with pytest.raises(DataError, match="frame 3 has no line in .*times.txt"):
+        open_stream(root)

@@ -1,0 +1,99 @@
+"""nerfvo-process against COLMAP (the existing peer: SIFT, sequential matching, incremental mapping) on the same frames:
+wall time, frames registered (given a pose), and the ATE of every registered frame against the ground truth.
+
+    .venv/bin/python benchmarks/process_benchmark.py [--frames 150] [--seeds 40 41] [--colmap-runs 2] [--refine 0]
+
+The generated sequences are `nerfvo-synth` rooms (seeds outside the tuning ones), cached in data/bench; the 7-Scenes
+frames of ../shared/data are taken at every second frame (200 frames). nerfvo-process's time is the whole command:
+tracking, the dense priors, the optional mapping and the dataset's writing; COLMAP's is its reconstruction alone
+(the image writing not counted). COLMAP runs --colmap-runs times per sequence: its result varies between runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from dataparsers.detect import open_stream  # noqa: E402
+from dataparsers.synthetic.writer import generate_sequence  # noqa: E402
+from tracker.trajectory_error import ate  # noqa: E402
+
+
+def sequences(frames: int, seeds: list[int], cache: Path, real: bool = True):
+    for seed in seeds:
+        root = cache / f"synthetic-seed{seed}-{frames}"
+        if not (root / "traj.txt").is_file():
+            generate_sequence(root, frames, 320, 240, seed)
+        yield f"synthetic seed {seed} ({frames} frames)", root, {}
+    sevenscenes = REPO.parent / "shared" / "data" / "7scenes-redkitchen-0000-0399"
+    if real and sevenscenes.is_dir():
+        yield "7-Scenes redkitchen 0-399, stride 2", sevenscenes, {"resize": (320, 240), "stride": 2}
+
+
+def run_process(root: Path, selection: dict, refine: int, work: Path) -> tuple[float, np.ndarray, np.ndarray]:
+    """(seconds, (N,) registered, (N, 4, 4) world_from_cam in OpenCV axes) of `nerfvo-process --frames all`."""
+    from rich.console import Console
+
+    from dataparsers.selection import FrameSelection
+    from nerfvo_method.conventions import nerfstudio_to_opencv
+    from nerfvo_method.process import ProcessArgs, process
+
+    out = work / "dataset"
+    shutil.rmtree(out, ignore_errors=True)
+    args = ProcessArgs(data=root, output_dir=out, frames="all", refine=refine, selection=FrameSelection(**selection))
+    start = time.perf_counter()
+    path = process(args, Console(file=io.StringIO()))
+    seconds = time.perf_counter() - start
+    count = len(open_stream(root, **selection))
+    poses = np.full((count, 4, 4), np.nan)
+    for frame in json.loads(path.read_text())["frames"]:
+        position = int(Path(frame["file_path"]).stem.split("_")[-1])
+        poses[position] = nerfstudio_to_opencv(np.array(frame["transform_matrix"]))
+    return seconds, np.isfinite(poses.reshape(count, -1)).all(1), poses
+
+
+def score(gt: np.ndarray, registered: np.ndarray, poses: np.ndarray) -> str:
+    ok = registered & np.isfinite(gt.reshape(len(gt), -1)).all(1)
+    return f"{ate(poses[ok], gt[ok]).rmse * 100:.2f}" if ok.sum() >= 3 else "failed"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=150)
+    parser.add_argument("--seeds", type=int, nargs="*", default=[40, 41])
+    parser.add_argument("--colmap-runs", type=int, default=2)
+    parser.add_argument("--refine", type=int, default=0, help="nerfvo-process --refine")
+    parser.add_argument("--no-real", action="store_true", help="the generated sequences only")
+    parser.add_argument("--cache", type=Path, default=REPO / "data" / "bench")
+    args = parser.parse_args()
+    from benchmarks.colmap_peer import run_colmap
+
+    rows = ["| sequence | frames | nerfvo-process s | registered | ATE (cm) | COLMAP s | registered | ATE (cm) |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for name, root, selection in sequences(args.frames, args.seeds, args.cache, not args.no_real):
+        stream = open_stream(root, **selection)
+        gt = stream.gt_poses()
+        with tempfile.TemporaryDirectory() as work:
+            seconds, registered, poses = run_process(root, selection, args.refine, Path(work))
+        ours = f"{seconds:.0f} | {registered.sum()}/{len(stream)} | {score(gt, registered, poses)}"
+        peers = [run_colmap(stream) for _ in range(args.colmap_runs)]
+        theirs = " | ".join(" / ".join(cells) for cells in zip(*[
+            (f"{s:.0f}", f"{r.sum()}", score(gt, r, p)) for r, p, s in peers]))
+        rows.append(f"| {name} | {len(stream)} | {ours} | {theirs} |")
+        print(rows[-1], flush=True)
+    print("\n".join(rows))
+
+
+if __name__ == "__main__":
+    main()
