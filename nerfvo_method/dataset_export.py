@@ -123,7 +123,8 @@ def tracked_frames(run_dir: Path, stream, poses: str, every: int) -> Iterator[Da
 
 def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[DatasetFrame], keyframes: list) -> Path:
     """Writes `frames` (images, depth where each has it, poses), PINHOLE intrinsics (fx, fy, cx, cy, OpenCV pixel
-    centres) and the keyframes' patches as a nerfstudio dataset in `out`; returns the path of transforms.json."""
+    centres) and the keyframes' patches (none: no point cloud) as a nerfstudio dataset in `out`; returns the path of
+    transforms.json."""
     import open3d as o3d
 
     out = Path(out)
@@ -155,18 +156,21 @@ def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[Datas
         written.append(entry)
     if not written:
         raise SystemExit(f"nerfvo-export-dataset: no frames to write to {out} (every frame lost?)")
-    points, colours = zip(*(patch_points(k) for k in keyframes))
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.concatenate(points)))
-    cloud.colors = o3d.utility.Vector3dVector(np.concatenate(colours).astype(np.float64) / 255.0)
-    o3d.io.write_point_cloud(str(out / "sparse_pc.ply"), cloud)
+    if keyframes:
+        points, colours = zip(*(patch_points(k) for k in keyframes))
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.concatenate(points)))
+        cloud.colors = o3d.utility.Vector3dVector(np.concatenate(colours).astype(np.float64) / 255.0)
+        o3d.io.write_point_cloud(str(out / "sparse_pc.ply"), cloud)
     transforms = {
         "camera_model": "PINHOLE", "w": int(size[0]), "h": int(size[1]), "fl_x": fx, "fl_y": fy,
         # nerfstudio's pixel centres are at half-integers, OpenCV's at integers.
         "cx": cx + 0.5, "cy": cy + 0.5,
         # The tracker's world and scale are kept: transform_matrix is the trajectory files' pose, in nerfstudio's axes.
         "applied_transform": np.eye(4)[:3].tolist(), "applied_scale": 1.0,
-        "ply_file_path": "sparse_pc.ply", "frames": written,
+        "frames": written,
     }
+    if keyframes:
+        transforms["ply_file_path"] = "sparse_pc.ply"
     path = out / "transforms.json"
     path.write_text(json.dumps(transforms, indent=2) + "\n")
     return path

@@ -61,6 +61,8 @@ class NerfVOTrainerConfig(TrainerConfig):
     profile: Profile = "auto"
     """'paper': the paper's nerfacto (for CUDA); 'cpu': a shrunken nerfacto that trains usably on a CPU;
     'auto': 'paper' when a GPU is present, else 'cpu'."""
+    minutes_per_save: float = 5.0
+    """A checkpoint (and the trajectories) at least this often, in minutes, besides every --steps-per-save steps."""
 
     def resolve(self) -> None:
         """Applies the profile once (the saved config holds the resolved one) and checks that the data opens."""
@@ -99,6 +101,8 @@ class NerfVOTrainer(Trainer):
     config: NerfVOTrainerConfig
     _mapping_start: Optional[float] = None
     _keyframes_at_start: int = 0
+    _saved_at: float = float("inf")
+    """perf_counter() of the last checkpoint (of the start of training before the first)."""
 
     def train(self) -> None:
         """nerfstudio's training loop while the front end streams keyframes in. A front-end failure stops the run
@@ -107,7 +111,7 @@ class NerfVOTrainer(Trainer):
         from nerfvo_method.frontend.relay import FrontendError
         from nerfvo_method.frontend.keyframe_store import StoreClosed
 
-        self._mapping_start = time.perf_counter()
+        self._mapping_start = self._saved_at = time.perf_counter()
         datamanager = self.pipeline.datamanager
         self._keyframes_at_start = datamanager.store.count
         try:
@@ -164,6 +168,7 @@ class NerfVOTrainer(Trainer):
 
     def save_checkpoint(self, step: int) -> None:
         super().save_checkpoint(step)
+        self._saved_at = time.perf_counter()
         # The refined poses go beside the checkpoint, in the tracker's world, with the mapping's running figures.
         self.pipeline.write_refined_trajectory(self.base_dir)
         self._write_runtime(step)
@@ -206,6 +211,8 @@ class NerfVOTrainer(Trainer):
         out = super().train_iteration(step)
         if step_check(step, self.config.logging.steps_per_log, run_at_zero=True):
             self._put_tracking_scalars(step)
+        if time.perf_counter() - self._saved_at > 60.0 * self.config.minutes_per_save:
+            self.save_checkpoint(step)  # a slow run's cadence in time: nerfstudio's is in steps only
         return out
 
     def _put_tracking_scalars(self, step: int) -> None:

@@ -49,7 +49,8 @@ def test_every_tracked_frame_is_written_at_its_refined_pose(processed):
 
 
 def test_stock_nerfacto_trains_on_the_dataset(processed, tmp_path):
-    """nerfacto builds LPIPS, whose AlexNet weights torchvision would download: the test creates them (random)."""
+    """nerfacto builds LPIPS, whose AlexNet weights torchvision would download: the test creates them (random).
+    Then nerfstudio's ns-eval scores it."""
     import torch
     import torchvision
 
@@ -65,7 +66,13 @@ def test_stock_nerfacto_trains_on_the_dataset(processed, tmp_path):
                           "--mixed-precision", "False", "--pipeline.datamanager.images-on-gpu", "False"],
                          cwd=tmp_path, env_extra={"TORCH_HOME": str(torch_home)})
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    assert list((tmp_path / "runs").rglob("step-*.ckpt"))
+    (config,) = (tmp_path / "runs").rglob("config.yml")
+    assert list(config.parent.glob("nerfstudio_models/step-*.ckpt"))
+    # nerfstudio's own ns-eval reads the checkpoint (torch >= 2.6 loads with weights_only; the plugin allows it).
+    result = run_command(["ns-eval", "--load-config", str(config), "--output-path", str(tmp_path / "eval.json")],
+                         cwd=tmp_path, env_extra={"TORCH_HOME": str(torch_home)})
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert np.isfinite(json.loads((tmp_path / "eval.json").read_text())["results"]["psnr"])
 
 
 def test_a_wrong_frames_choice_fails_before_tracking(tiny_sequence, tmp_path):

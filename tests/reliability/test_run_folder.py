@@ -31,8 +31,12 @@ def test_the_log_the_tracking_scalars_and_a_resume_that_reuses_the_tracking(tiny
     shutil.copytree(tiny_sequence, data)
     bad = sorted((data / "results").glob("frame*.jpg"))[11]
     bad.write_bytes(bad.read_bytes()[:400])
-    first, result = _train(data, tmp_path, "first", "--pipeline.datamanager.dataparser.skip-bad-frames", "True")
+    first, result = _train(data, tmp_path, "first", "--pipeline.datamanager.dataparser.skip-bad-frames", "True",
+                           "--minutes-per-save", "1e-9", "--save-only-latest-checkpoint", "False")
     assert "Traceback" not in result.stdout + result.stderr
+    # A checkpoint after each of the 3 iterations: the time cadence, far below nerfstudio's 2000 steps.
+    assert sorted(p.name for p in (first / "nerfstudio_models").glob("*.ckpt")) == [
+        f"step-{s:09d}.ckpt" for s in range(3)]
 
     log = (first / "nerfvo.log").read_text().splitlines()
     assert all(line[:4].isdigit() for line in log)  # each line starts with its time
