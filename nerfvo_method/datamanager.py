@@ -7,6 +7,7 @@ a trajectory file) fill the store at once."""
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
@@ -28,6 +29,9 @@ from nerfvo_method.frontend.keyframe_store import KeyframeStore, StoreClosed
 from nerfvo_method.frontend.run_log import say
 from nerfvo_method.scene_transform import SCENE_TRANSFORM, SceneTransform
 from tracker.config import TrackerConfig
+
+PROGRESS_SECONDS = 10.0
+"""While mapping waits for the tracker, how often (seconds) it says how far the tracker is."""
 
 
 @dataclass
@@ -260,15 +264,29 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
         return self.store.frame_index[: self.store.count].copy()
 
     def finish(self, timeout: Optional[float] = None) -> None:
-        """Waits for the front end to finish the stream (raising its error, if any)."""
+        """Waits for the front end to finish the stream (raising its error, if any), saying how far the tracker is
+        every PROGRESS_SECONDS."""
         if self.frontend is not None:
-            self.frontend.done.wait(timeout)
+            deadline = None if timeout is None else time.monotonic() + timeout
+            while not self.frontend.done.is_set():
+                left = PROGRESS_SECONDS if deadline is None else min(PROGRESS_SECONDS, deadline - time.monotonic())
+                if left <= 0 or self.frontend.done.wait(left):
+                    break
+                self._say_progress()
             self.frontend.raise_if_failed()
             if self.frontend.done.is_set() and not self._reported:
                 self._reported = True
                 status = self.frontend.status()
                 say(f"nerfvo: tracked {status.frames} frames at {status.fps:.1f} fps, {self.store.count} "
                               f"keyframes; trajectory in {self.frontend.run_dir / 'trajectory_tracking.txt'}")
+
+    def _say_progress(self) -> None:
+        status = self.frontend.status()
+        if status.frames == 0 or status.fps <= 0:
+            return
+        left = (status.total - status.frames) / status.fps
+        say(f"nerfvo: tracking, {status.frames}/{status.total} frames at {status.fps:.1f} fps, {self.store.count} "
+            f"keyframes, about {left:.0f} s left")
 
     def shutdown(self) -> None:
         """Stops the front end's threads (Ctrl-C or an error elsewhere)."""

@@ -59,7 +59,7 @@ def test_a_new_backend_is_one_registration(monkeypatch):
     assert calls == [(0, [5], "min-max")] and np.all(prior.depth == 7.0)
 
 
-def test_the_factory_checks_what_a_backend_needs(tiny_sequence):
+def test_the_factory_checks_what_a_backend_needs(tiny_sequence, caplog):
     from dataparsers.detect import open_stream
 
     stream = open_stream(tiny_sequence)
@@ -76,8 +76,10 @@ def test_the_factory_checks_what_a_backend_needs(tiny_sequence):
     with pytest.raises(DataError, match="'gaussian' alignment"):
         make_dense_stage(DenseStageConfig(backend="ground-truth", alignment="gaussian"), stream, fixed_poses=True,
                          metric_poses=True)
-    scaled = make_dense_stage(DenseStageConfig(backend="ground-truth"), stream, fixed_poses=False)
+    with caplog.at_level("WARNING"):
+        scaled = make_dense_stage(DenseStageConfig(backend="ground-truth"), stream, fixed_poses=False)
     assert scaled.config.alignment is None  # the backend's default, least squares
+    assert "the 'ground-truth' dense prior is an oracle" in caplog.text
     no_depth = replace(stream, records=[replace(r, depth_path=None) for r in stream.records])
     with pytest.raises(DataError, match="no ground-truth depth"):
         make_dense_stage(DenseStageConfig(backend="ground-truth"), no_depth, fixed_poses=True)
