@@ -1,5 +1,6 @@
 """nerfvo-process against COLMAP (the existing peer: SIFT, sequential matching, incremental mapping) on the same frames:
-wall time, frames registered (given a pose), and the ATE of every registered frame against the ground truth.
+wall time, frames registered (given a pose), and the ATE and the rotation error (each frame's rotation since the first
+registered one against the ground truth's, RMS, no alignment) of the registered frames.
 
     .venv/bin/python benchmarks/process_benchmark.py [--frames 150] [--seeds 40 41] [--colmap-runs 2] [--refine 0]
         [--nerf-iterations N]
@@ -80,8 +81,13 @@ def colmap_dataset(stream, registered: np.ndarray, poses: np.ndarray, out: Path)
 
 
 def score(gt: np.ndarray, registered: np.ndarray, poses: np.ndarray) -> str:
+    """'ATE (cm), rotation error (degrees)' over the frames registered and with ground truth."""
+    from benchmarks.track_suite import rotation_error_deg
+
     ok = registered & np.isfinite(gt.reshape(len(gt), -1)).all(1)
-    return f"{ate(poses[ok], gt[ok]).rmse * 100:.2f}" if ok.sum() >= 3 else "failed"
+    if ok.sum() < 3:
+        return "failed"
+    return f"{ate(poses[ok], gt[ok]).rmse * 100:.2f}, {rotation_error_deg(poses[ok], gt[ok]):.2f}"
 
 
 def main() -> None:
@@ -97,7 +103,8 @@ def main() -> None:
     args = parser.parse_args()
     from benchmarks.colmap_peer import run_colmap
 
-    header = "| sequence | frames | nerfvo-process s | registered | ATE (cm) | COLMAP s | registered | ATE (cm) |"
+    header = ("| sequence | frames | nerfvo-process s | registered | ATE (cm), rotation (deg) | COLMAP s | registered "
+              "| ATE (cm), rotation (deg) |")
     if args.nerf_iterations:
         header += " nerfacto PSNR / SSIM on nerfvo's poses | on COLMAP's |"
     rows = [header, "|" + " --- |" * (header.count("|") - 1)]

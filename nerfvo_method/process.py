@@ -64,7 +64,8 @@ def run_config(args: ProcessArgs):
 
 
 def process(args: ProcessArgs, console) -> Path:
-    """Runs the tracking (and mapping) and writes the dataset; returns the path of transforms.json."""
+    """Runs the tracking (and mapping) and writes the dataset; returns the path of transforms.json. Stopped by a
+    signal, it writes the dataset from what was computed, then exits with the signal's status."""
     from nerfstudio.scripts.train import train_loop
 
     from nerfvo_method.dataset_export import export_dataset, parse_frames
@@ -75,27 +76,40 @@ def process(args: ProcessArgs, console) -> Path:
     config = run_config(args)
     run_dir = config.get_base_dir()
     config.save_config()  # resolves the profile and opens the data: a data error is one line here
-    train_loop(local_rank=0, world_size=1, config=config)
+    stopped = None
+    try:
+        train_loop(local_rank=0, world_size=1, config=config)
+    except SystemExit as stop:
+        # A stop signal (exit status 128 + its number) has saved a checkpoint and the trajectories so far: the
+        # dataset is written from them. Any other exit (a failure, already said) ends here.
+        if not (isinstance(stop.code, int) and stop.code > 128 and (run_dir / "keyframes.txt").is_file()):
+            raise
+        stopped = stop.code
+        console.print("nerfvo-process: stopped; writing the dataset from what was tracked and refined so far")
     tracked = time.perf_counter() - started
-    runtime = json.loads((run_dir / "runtime_tracking.json").read_text())
+    runtime_path = run_dir / "runtime_tracking.json"
+    runtime = json.loads(runtime_path.read_text()) if runtime_path.is_file() else {}
     lost = read_lost_timestamps(run_dir / "trajectory_tracking.txt")
     path = export_dataset(run_dir, args.output_dir, "refined" if args.refine > 0 else "tracking", args.frames)
     written = len(json.loads(path.read_text())["frames"])
     console.print(
-        f"nerfvo-process: {written} frames written to {path} ({runtime['tracking_frames']} tracked at "
-        f"{runtime['tracking_fps']:.1f} fps, {runtime['keyframes']} keyframes, {len(lost)} lost"
+        f"nerfvo-process: {written} frames written to {path} ({runtime.get('tracking_frames', '?')} tracked at "
+        f"{runtime.get('tracking_fps', float('nan')):.1f} fps, {runtime.get('keyframes', '?')} keyframes, "
+        f"{len(lost)} lost"
         + (f": timestamps {' '.join(f'{t:g}' for t in lost[:20])}{' ...' if len(lost) > 20 else ''}" if len(lost) else "")
         + f"); {time.perf_counter() - started:.0f} s in all "
         f"({tracked:.0f} s tracking{' and mapping' if args.refine else ''})\n"
         f"next: ns-train nerfacto --data {args.output_dir}"
     )
+    if stopped is not None:
+        raise SystemExit(stopped)
     return path
 
 
 def entrypoint() -> None:
     from rich.console import Console
 
-    raise SystemExit(0 if process(tyro.cli(ProcessArgs), Console()) else 1)
+    raise SystemExit(0 if process(tyro.cli(ProcessArgs), Console(soft_wrap=True)) else 1)
 
 
 if __name__ == "__main__":
