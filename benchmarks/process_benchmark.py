@@ -1,6 +1,6 @@
 """nerfvo-process against COLMAP (the existing peer: SIFT, sequential matching, incremental mapping) on the same frames:
-wall time, frames registered (given a pose), and the ATE and the rotation error (each frame's rotation since the first
-registered one against the ground truth's, RMS, no alignment) of the registered frames.
+wall time, frames registered (given a pose), and the ATE and the rotation error (RMS angle after the best-fitting world
+rotation) of the registered frames.
 
     .venv/bin/python benchmarks/process_benchmark.py [--frames 150] [--seeds 40 41] [--colmap-runs 2] [--refine 0]
         [--nerf-iterations N]
@@ -80,14 +80,23 @@ def colmap_dataset(stream, registered: np.ndarray, poses: np.ndarray, out: Path)
     return write_dataset(out, (intr.fx, intr.fy, intr.cx, intr.cy), frames, [])
 
 
+def rotation_rmse_deg(estimate: np.ndarray, gt: np.ndarray) -> float:
+    """RMS angle (degrees) between each estimated and true camera rotation after the one world rotation that fits
+    them best (the chordal mean, by SVD): no frame is the reference, so one badly placed frame counts once."""
+    fit = np.einsum("nij,nkj->ik", gt[:, :3, :3], estimate[:, :3, :3])  # sum of R_gt R_est^T
+    u, _, vt = np.linalg.svd(fit)
+    world = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt  # gt_world <- estimate_world
+    diff = np.einsum("nji,jk,nkl->nil", gt[:, :3, :3], world, estimate[:, :3, :3])
+    angle = np.arccos(np.clip((np.trace(diff, axis1=1, axis2=2) - 1) / 2, -1, 1))
+    return float(np.degrees(np.sqrt(np.mean(angle**2))))
+
+
 def score(gt: np.ndarray, registered: np.ndarray, poses: np.ndarray) -> str:
     """'ATE (cm), rotation error (degrees)' over the frames registered and with ground truth."""
-    from benchmarks.track_suite import rotation_error_deg
-
     ok = registered & np.isfinite(gt.reshape(len(gt), -1)).all(1)
     if ok.sum() < 3:
         return "failed"
-    return f"{ate(poses[ok], gt[ok]).rmse * 100:.2f}, {rotation_error_deg(poses[ok], gt[ok]):.2f}"
+    return f"{ate(poses[ok], gt[ok]).rmse * 100:.2f}, {rotation_rmse_deg(poses[ok], gt[ok]):.2f}"
 
 
 def main() -> None:

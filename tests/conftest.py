@@ -23,6 +23,27 @@ def run_command(args: list[str], cwd: Path, timeout: float = 600, env_extra: dic
     )
 
 
+def sigterm_once_training(args: list[str], cwd: Path, timeout: float = 300) -> tuple[int, str]:
+    """Starts one of the installed commands, sends it SIGTERM once nerfstudio logs training iterations, and returns
+    (its exit status, its output)."""
+    import re
+    import signal
+    import time
+
+    log = cwd / "log.txt"
+    with open(log, "w") as stream:
+        process = subprocess.Popen([str(BIN / args[0]), *args[1:]], cwd=cwd, stdout=stream,
+                                   stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + timeout
+    step_line = re.compile(r"^\s*\d+ \(\d+\.\d+%\)", re.M)
+    while process.poll() is None and time.monotonic() < deadline and not step_line.search(log.read_text()):
+        time.sleep(0.5)  # until training iterations are being logged
+    assert process.poll() is None, log.read_text()[-3000:]
+    process.send_signal(signal.SIGTERM)
+    process.wait(timeout=timeout)
+    return process.returncode, log.read_text()
+
+
 @pytest.fixture(scope="session")
 def tiny_sequence(tmp_path_factory) -> Path:
     """A 12-frame 64x48 synthetic sequence, rendered once per test session."""

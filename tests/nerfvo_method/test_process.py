@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import run_command
+from conftest import run_command, sigterm_once_training
 
 
 @pytest.fixture(scope="module")
@@ -86,26 +86,10 @@ def test_a_wrong_frames_choice_fails_before_tracking(tiny_sequence, tmp_path):
 def test_a_stopped_run_still_writes_its_dataset(tiny_sequence, tmp_path):
     """SIGTERM during --refine: the checkpoint and the trajectories are saved, the dataset is written from them, and
     the exit status is the signal's (143)."""
-    import re
-    import signal
-    import subprocess
-    import time
-
-    from conftest import BIN
-
-    log, out = tmp_path / "log.txt", tmp_path / "dataset"
-    with open(log, "w") as stream:
-        process = subprocess.Popen([str(BIN / "nerfvo-process"), str(tiny_sequence), str(out), "--refine", "1000000"],
-                                   cwd=tmp_path, stdout=stream, stderr=subprocess.STDOUT, text=True)
-    deadline = time.monotonic() + 300
-    step_line = re.compile(r"^\s*\d+ \(\d+\.\d+%\)", re.M)
-    while process.poll() is None and time.monotonic() < deadline and not step_line.search(log.read_text()):
-        time.sleep(0.5)  # until mapping iterations are being logged
-    assert process.poll() is None, log.read_text()[-3000:]
-    process.send_signal(signal.SIGTERM)
-    process.wait(timeout=300)
-    text = log.read_text()
-    assert process.returncode == 143, text[-3000:]
+    out = tmp_path / "dataset"
+    returncode, text = sigterm_once_training(["nerfvo-process", str(tiny_sequence), str(out), "--refine", "1000000"],
+                                             tmp_path)
+    assert returncode == 143, text[-3000:]
     assert "writing the dataset from what was tracked and refined so far" in text and "Traceback" not in text
     frames = json.loads((out / "transforms.json").read_text())["frames"]
     assert len(frames) >= 3 and all((out / f["file_path"]).is_file() for f in frames)

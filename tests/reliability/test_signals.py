@@ -4,7 +4,6 @@ exit status is 128 + the signal's number."""
 from __future__ import annotations
 
 import os
-import re
 import signal
 import subprocess
 import time
@@ -14,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import BIN
+from conftest import BIN, sigterm_once_training
 from dataparsers.detect import open_stream
 from tracker.config import TrackerConfig
 from tracker.run import track_stream
@@ -98,23 +97,13 @@ def test_nerfvo_track_on_sigterm_writes_the_trajectory_and_exits_143(tiny_sequen
 
 
 def test_ns_train_on_sigterm_saves_a_checkpoint_and_the_trajectories(tiny_sequence, tmp_path):
-    log = tmp_path / "log.txt"
-    with open(log, "w") as stream:
-        process = subprocess.Popen(
-            [str(BIN / "ns-train"), "nerfvo", "--data", str(tiny_sequence), "--output-dir", str(tmp_path / "runs"),
-             "--experiment-name", "t", "--timestamp", "run", "--max-num-iterations", "1000000", "--vis",
-             "tensorboard", "--steps-per-eval-image", "1000000", "--steps-per-eval-batch", "1000000",
-             "--steps-per-eval-all-images", "1000000", "--steps-per-save", "1000000", "--logging.steps-per-log", "5"],
-            cwd=tmp_path, stdout=stream, stderr=subprocess.STDOUT, text=True)
-    deadline = time.monotonic() + 300
-    step_line = re.compile(r"^\s*\d+ \(\d+\.\d+%\)", re.M)
-    while process.poll() is None and time.monotonic() < deadline and not step_line.search(log.read_text()):
-        time.sleep(0.5)  # until training iterations are being logged
-    assert process.poll() is None, log.read_text()[-3000:]
-    process.send_signal(signal.SIGTERM)
-    process.wait(timeout=300)
-    text = log.read_text()
-    assert process.returncode == 143, text[-3000:]
+    returncode, text = sigterm_once_training(
+        ["ns-train", "nerfvo", "--data", str(tiny_sequence), "--output-dir", str(tmp_path / "runs"),
+         "--experiment-name", "t", "--timestamp", "run", "--max-num-iterations", "1000000", "--vis",
+         "tensorboard", "--steps-per-eval-image", "1000000", "--steps-per-eval-batch", "1000000",
+         "--steps-per-eval-all-images", "1000000", "--steps-per-save", "1000000", "--logging.steps-per-log", "5"],
+        tmp_path)
+    assert returncode == 143, text[-3000:]
     assert "SIGTERM at step" in text and "Traceback" not in text
     run = tmp_path / "runs" / "t" / "nerfvo" / "run"
     assert list((run / "nerfstudio_models").glob("*.ckpt"))
