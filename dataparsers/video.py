@@ -3,6 +3,7 @@ frames decoded in order with a seek only where a frame out of order is asked for
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Optional
@@ -37,8 +38,18 @@ def _open(path: Path):
 
 def index_video(path: Path) -> VideoIndex:
     """Reads the packets' presentation times (no decoding), in order. Packets without a time (some AVI files) get
-    times from the frame rate."""
+    times from the frame rate. Read once per file version: the reader and each opened `SequentialVideo` share it."""
+    stat = Path(path).stat() if Path(path).is_file() else None
+    if stat is None:
+        return _index_video(str(path), 0, 0)
+    return _index_video(str(path), stat.st_mtime_ns, stat.st_size)
+
+
+@functools.lru_cache(maxsize=16)
+def _index_video(path_text: str, mtime_ns: int, size: int) -> VideoIndex:  # noqa: ARG001 - the cache's key
     import av
+
+    path = Path(path_text)
 
     container, stream = _open(path)
     try:
