@@ -53,6 +53,10 @@ def setting(text: str) -> tuple[str, object]:
     if default is None:  # an Optional number
         return name, int(value) if value.lstrip("-").isdigit() else float(value)
     kind = type(default)
+    if kind is bool:
+        if value.lower() not in ("true", "false", "1", "0"):
+            raise argparse.ArgumentTypeError(f"{name} takes true or false, got {value!r}")
+        return name, value.lower() in ("true", "1")
     return name, (value if kind is str else kind(float(value)) if kind is int else kind(value))
 
 

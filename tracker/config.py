@@ -67,6 +67,9 @@ class TrackerConfig:
     klt_highpass_sigma: float = 0.0
     """> 0: Lucas-Kanade and patch selection see each frame minus its Gaussian blur of this many pixels at the
     tracking size (against exposure, vignetting and lighting changes); 0: the grey frame."""
+    klt_brightness: bool = True
+    """Lucas-Kanade compares each pair of frames at one exposure: a gain and an offset per pair, fitted at the patches'
+    reprojections (against auto-exposure); False: the frames as they are."""
     forward_backward_px: float = 1.0
     """A correspondence whose forward-backward error exceeds this (pixels) gets no weight."""
     pose_damping: float = 1.0

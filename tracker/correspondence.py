@@ -12,6 +12,8 @@ from typing import Optional, Protocol, Sequence
 import cv2
 import numpy as np
 
+from tracker.brightness import apply_brightness, brightness_change, fit_brightness, sample_nearest, window_statistics
+
 
 @dataclass
 class FrameImage:
@@ -19,6 +21,9 @@ class FrameImage:
 
     grey: np.ndarray
     """(H, W) uint8"""
+    statistics: Optional[np.ndarray] = None
+    """(2, H, W) float32 mean grey level and its standard deviation around each pixel
+    (`KLTOperator.brightness_window`), or None"""
 
 
 def blur_reference(image: np.ndarray, sigma: float) -> np.ndarray:
@@ -83,10 +88,35 @@ class KLTOperator:
     """Pyramid levels above the base image for the forward tracks of a `guided` call (None: `levels`)."""
     highpass_sigma: float = 0.0
     """> 0: Lucas-Kanade and patch selection see `high_pass(grey, sigma)` instead of the grey image (see there)."""
+    brightness: bool = True
+    """Bring each pair's source frame to its target's exposure before Lucas-Kanade: a gain and an offset per pair
+    of frames (`tracker.brightness`)."""
+    brightness_window: int = 31
+    """Side of the windows whose grey-level mean and spread the brightness fit compares (pixels; wider than the
+    Lucas-Kanade window, so that a few pixels of reprojection error barely change them)."""
+    brightness_min_change: float = 2.0
+    """A fitted brightness change under this (grey levels, the mean change over the grey range) is not applied."""
 
     def prepare(self, image_rgb: np.ndarray) -> FrameImage:
         grey = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY)
-        return FrameImage(grey=high_pass(grey, self.highpass_sigma) if self.highpass_sigma > 0 else grey)
+        if self.highpass_sigma > 0:
+            grey = high_pass(grey, self.highpass_sigma)
+        statistics = window_statistics(grey, self.brightness_window) if self.brightness else None
+        return FrameImage(grey=grey, statistics=statistics)
+
+    def _at_target_exposure(self, sources: Sequence[FrameImage], targets: Sequence[FrameImage], uv: np.ndarray,
+                            guess: np.ndarray) -> list[FrameImage]:
+        """Each pair's source frame at its target's exposure: the gain and offset fitted at the patch centres uv
+        (P, M, 2) and at their reprojections guess (P, M, 2), applied where they change the grey levels by
+        `brightness_min_change` or more (elsewhere the source frame as it is)."""
+        if any(f.statistics is None for f in (*sources, *targets)):
+            return list(sources)
+        at_source = np.stack([sample_nearest(f.statistics, p) for f, p in zip(sources, uv)], 1)
+        at_target = np.stack([sample_nearest(f.statistics, p) for f, p in zip(targets, guess)], 1)
+        gain, offset = fit_brightness(at_source, at_target)
+        change = brightness_change(gain, offset) >= self.brightness_min_change
+        return [FrameImage(grey=apply_brightness(f.grey, g, o)) if c else f
+                for f, g, o, c in zip(sources, gain, offset, change)]
 
     def _lk(self, a: FrameImage, b: FrameImage, pts: np.ndarray, guess: np.ndarray, levels: Optional[int] = None):
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03)
@@ -125,6 +155,8 @@ class KLTOperator:
         guess = np.where(np.isfinite(uv_reprojected), uv_reprojected, uv_source)
         guess = np.clip(guess, -w, 2 * w)
         levels = self.guided_levels if guided else None
+        if self.brightness:
+            sources = self._at_target_exposure(sources, targets, uv_source, guess)
         tracks = [self._track_pair(*pair, levels) for pair in zip(sources, targets, uv_source, guess)]
         forward, forward_good, err, backward, ok_back = (np.stack(part) for part in zip(*tracks))
         fb = np.linalg.norm(backward - uv_source, axis=-1)
