@@ -7,6 +7,8 @@ its current reprojection in the target, which a few pixels of pose error barely 
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import cv2
 import numpy as np
 
@@ -38,13 +40,21 @@ def window_statistics(grey: np.ndarray, window: int) -> np.ndarray:
     return np.stack([mean, np.sqrt(np.maximum(square - mean * mean, 0.0))])
 
 
-def sample_nearest(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """image (..., H, W), uv (M, 2) pixel positions -> (..., M) the nearest pixel's values, NaN outside the image."""
-    h, w = image.shape[-2:]
-    col, row = np.rint(uv[:, 0]), np.rint(uv[:, 1])
+def nearest_pixels(uv: np.ndarray, w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
+    """uv (..., 2) pixel positions -> (flat index (...,) into a w x h image, inside (...,)): the nearest pixel's,
+    0 where it lies outside the image (inside False, as for NaN)."""
+    col, row = np.rint(uv[..., 0]), np.rint(uv[..., 1])
     inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)  # (False for NaN)
-    index = np.where(inside, row * w + col, 0.0).astype(np.intp)
-    return np.where(inside, image.reshape(*image.shape[:-2], h * w)[..., index], np.nan)
+    return np.where(inside, row * w + col, 0.0).astype(np.intp), inside
+
+
+def sample_nearest(images: Sequence[np.ndarray], uv: np.ndarray) -> np.ndarray:
+    """P images (C, H, W), uv (P, M, 2) pixel positions in each -> (C, P, M) the nearest pixel's values, NaN
+    outside the image."""
+    c, h, w = images[0].shape
+    index, inside = nearest_pixels(uv, w, h)
+    values = np.stack([image.reshape(c, h * w)[:, i] for image, i in zip(images, index)], 1)
+    return np.where(inside, values, np.nan)
 
 
 def _row_median(x: np.ndarray, keep: np.ndarray) -> np.ndarray:

@@ -111,8 +111,8 @@ class KLTOperator:
         `brightness_min_change` or more (elsewhere the source frame as it is)."""
         if any(f.statistics is None for f in (*sources, *targets)):
             return list(sources)
-        at_source = np.stack([sample_nearest(f.statistics, p) for f, p in zip(sources, uv)], 1)
-        at_target = np.stack([sample_nearest(f.statistics, p) for f, p in zip(targets, guess)], 1)
+        at_source = sample_nearest([f.statistics for f in sources], uv)
+        at_target = sample_nearest([f.statistics for f in targets], guess)
         gain, offset = fit_brightness(at_source, at_target)
         change = brightness_change(gain, offset) >= self.brightness_min_change
         return [FrameImage(grey=apply_brightness(f.grey, g, o)) if c else f

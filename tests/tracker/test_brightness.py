@@ -33,9 +33,11 @@ def test_row_median_and_sampling():
     expected = [np.median(row[k]) if k.any() else 0.0 for row, k in zip(x, keep)]
     np.testing.assert_allclose(_row_median(x, keep), expected)
     image = np.arange(24, dtype=np.float32).reshape(2, 3, 4)
-    values = sample_nearest(image, np.array([[1.2, 1.6], [3.4, 0.0], [-0.6, 1.0], [np.nan, 1.0]]))
-    np.testing.assert_array_equal(values[:, :2], [[9.0, 3.0], [21.0, 15.0]])
-    assert np.isnan(values[:, 2:]).all()
+    uv = np.array([[1.2, 1.6], [3.4, 0.0], [-0.6, 1.0], [np.nan, 1.0]])
+    values = sample_nearest([image, image + 100], np.stack([uv, uv[::-1]]))  # (channels, pairs, points)
+    np.testing.assert_array_equal(values[:, 0, :2], [[9.0, 3.0], [21.0, 15.0]])
+    np.testing.assert_array_equal(values[:, 1, 2:], [[103.0, 109.0], [115.0, 121.0]])
+    assert np.isnan(values[:, 0, 2:]).all() and np.isnan(values[:, 1, :2]).all()
     # the mean over [0, 255] of |(gain - 1) x + offset|: 3 throughout; from 0 to 25.5; from -12.75 to +12.75
     np.testing.assert_allclose(brightness_change(np.array([1.0, 1.1, 1.1]), np.array([-3.0, 0.0, -12.75])),
                                [3.0, 12.75, 6.375])
