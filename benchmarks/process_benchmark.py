@@ -30,7 +30,7 @@ sys.path.insert(0, str(REPO))
 
 from dataparsers.detect import open_stream  # noqa: E402
 from dataparsers.synthetic.writer import generate_sequence  # noqa: E402
-from tracker.trajectory_error import ate  # noqa: E402
+from tracker.trajectory_error import ate, rotation_rms_deg  # noqa: E402
 
 
 def sequences(frames: int, seeds: list[int], cache: Path, real: bool = True):
@@ -86,9 +86,7 @@ def rotation_rmse_deg(estimate: np.ndarray, gt: np.ndarray) -> float:
     fit = np.einsum("nij,nkj->ik", gt[:, :3, :3], estimate[:, :3, :3])  # sum of R_gt R_est^T
     u, _, vt = np.linalg.svd(fit)
     world = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt  # gt_world <- estimate_world
-    diff = np.einsum("nji,jk,nkl->nil", gt[:, :3, :3], world, estimate[:, :3, :3])
-    angle = np.arccos(np.clip((np.trace(diff, axis1=1, axis2=2) - 1) / 2, -1, 1))
-    return float(np.degrees(np.sqrt(np.mean(angle**2))))
+    return rotation_rms_deg(world @ estimate[:, :3, :3], gt[:, :3, :3])
 
 
 def score(gt: np.ndarray, registered: np.ndarray, poses: np.ndarray) -> str:

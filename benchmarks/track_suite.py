@@ -29,7 +29,7 @@ from dataparsers.synthetic.variation import Variation  # noqa: E402
 from dataparsers.synthetic.writer import generate_sequence  # noqa: E402
 from tracker.config import TrackerConfig  # noqa: E402
 from tracker.native_kernels import load_kernels  # noqa: E402
-from tracker.trajectory_error import ate  # noqa: E402
+from tracker.trajectory_error import ate, rotation_rms_deg  # noqa: E402
 from tracker.trajectory_plot import trajectory_top_view  # noqa: E402
 
 SHARED = REPO.parent / "shared" / "data"
@@ -106,9 +106,7 @@ def rotation_error_deg(estimate: np.ndarray, gt: np.ndarray) -> float:
     first = valid[0]
     rel_gt = np.einsum("ji,njk->nik", gt[first, :3, :3], gt[valid, :3, :3])
     rel_est = np.einsum("ji,njk->nik", estimate[first, :3, :3], estimate[valid, :3, :3])
-    diff = np.einsum("nji,njk->nik", rel_gt, rel_est)
-    angle = np.arccos(np.clip((np.trace(diff, axis1=1, axis2=2) - 1) / 2, -1, 1))
-    return float(np.degrees(np.sqrt(np.mean(angle**2))))
+    return rotation_rms_deg(rel_est, rel_gt)
 
 
 def track(stream, config: TrackerConfig, plot: Path | None) -> dict:

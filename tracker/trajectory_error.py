@@ -80,3 +80,11 @@ def ate(estimate_world_from_cam: Float[np.ndarray, "N 4 4"], gt_world_from_cam: 
     errors = np.linalg.norm(alignment.points(est[valid, :3, 3]) - gt[valid, :3, 3], axis=1)
     return ATE(float(np.sqrt(np.mean(errors**2))), float(errors.mean()), float(np.median(errors)),
                float(errors.max()), int(valid.sum()), alignment)
+
+
+def rotation_rms_deg(estimate_rotations: Float[np.ndarray, "N 3 3"], gt_rotations: Float[np.ndarray, "N 3 3"]
+                     ) -> float:
+    """RMS over the N pairs of the angle between each estimated and true rotation (degrees), both in one frame."""
+    diff = np.einsum("nji,njk->nik", gt_rotations, estimate_rotations)
+    angle = np.arccos(np.clip((np.trace(diff, axis1=1, axis2=2) - 1) / 2, -1, 1))
+    return float(np.degrees(np.sqrt(np.mean(angle**2))))
