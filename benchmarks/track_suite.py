@@ -38,6 +38,8 @@ MOTIONS = [("handheld", 1.0), ("handheld", 2.0), ("handheld", 3.0), ("handheld",
 """(motion, speed): about 0.5, 1, 1.5, 2.3 degrees a frame hand-held (7 mm to 3 cm), and turns on the spot."""
 TEXTURES = ["procedural", "smooth", "photos"]
 SENSORS = [dict(), dict(exposure=0.3, noise=2.0), dict(blur=3, noise=2.0), dict(exposure=0.2)]
+FORWARD = [(1.0, dict(exposure=0.2, noise=2.0)), (4.0, dict(blur=3, noise=2.0))]
+"""(speed, sensor) of the street sequences: 0.3 and 1.2 m a frame at 85 degrees of field of view, one left turn."""
 
 
 @dataclass(frozen=True)
@@ -49,12 +51,16 @@ class Case:
 
 
 def generated_cases(photos: Path) -> list[Case]:
-    """12 variations, each once per half: seeds 10-21 tune, seeds 40-51 validate (rooms and paths of their own)."""
-    cases = []
+    """14 variations, each once per half: seeds 10-23 tune, seeds 40-53 validate (rooms, streets and paths of their
+    own); the first 12 in rooms, the last 2 on streets."""
+    variations = []
     for j in range(12):
         motion, speed = MOTIONS[j % len(MOTIONS)]
         texture = TEXTURES[j % len(TEXTURES)]
-        sensor = SENSORS[j % len(SENSORS)]
+        variations.append((motion, speed, texture, SENSORS[j % len(SENSORS)]))
+    variations += [("forward", speed, "procedural", sensor) for speed, sensor in FORWARD]
+    cases = []
+    for j, (motion, speed, texture, sensor) in enumerate(variations):
         variation = Variation(motion=motion, speed=speed, texture=texture,
                               photos=photos if texture == "photos" else None, **sensor)
         label = f"{motion} x{speed:g} {texture}" + "".join(f" {k}={v:g}" for k, v in sensor.items())

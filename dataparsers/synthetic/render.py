@@ -9,9 +9,10 @@ from dataparsers.stream import Intrinsics
 from dataparsers.synthetic.scene import RoomScene, sample_texture
 
 
-def default_camera(width: int, height: int) -> Intrinsics:
-    """A camera of about 58 degrees horizontal field of view, principal point at the image centre."""
-    f = 0.9 * width
+def default_camera(width: int, height: int, fov_deg: float | None = None) -> Intrinsics:
+    """A camera of `fov_deg` horizontal field of view (None: about 58 degrees, f = 0.9 width), square pixels,
+    principal point at the image centre."""
+    f = 0.9 * width if fov_deg is None else width / 2 / np.tan(np.radians(fov_deg) / 2)
     return Intrinsics(width, height, f, f, (width - 1) / 2.0, (height - 1) / 2.0)
 
 
@@ -84,7 +85,7 @@ def render_frame(scene: RoomScene, intersector, world_from_cam: np.ndarray, came
 
 def _shade(scene: RoomScene, world_from_cam: np.ndarray, camera: Intrinsics, points: np.ndarray, tri: np.ndarray,
            ray: np.ndarray) -> np.ndarray:
-    """(H*W, 3) float32 colour of one ray per pixel from `cast_depth`'s hits (0 where none hits)."""
+    """(H*W, 3) float32 colour of one ray per pixel from `cast_depth`'s hits (the background where none hits)."""
     normals = scene.mesh.face_normals[tri]
     view = points - world_from_cam[:3, 3]
     flip = np.einsum("ij,ij->i", normals, view) > 0
@@ -93,8 +94,8 @@ def _shade(scene: RoomScene, world_from_cam: np.ndarray, camera: Intrinsics, poi
     to_light = scene.light_position - points
     dist = np.linalg.norm(to_light, axis=1, keepdims=True)
     lambert = np.clip(np.einsum("ij,ij->i", normals, to_light / dist), 0, 1)[:, None]
-    shade = 0.35 + 0.75 * lambert / (1.0 + 0.08 * dist**2)
-    colour = np.zeros((camera.height * camera.width, 3), np.float32)
+    shade = 0.35 + 0.75 * lambert / (1.0 + scene.light_falloff * dist**2)
+    colour = np.tile(np.asarray(scene.background, np.float32), (camera.height * camera.width, 1))
     colour[ray] = albedo * shade
     return colour
 

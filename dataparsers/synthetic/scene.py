@@ -33,6 +33,12 @@ class RoomScene:
     """(3,) upper corner of the room's inner box."""
     light_position: np.ndarray
     """(3,) a point light under the ceiling."""
+    light_falloff: float = 0.08
+    """Light's fall-off with the squared distance, 1/m^2 (0: a sun's light, the same everywhere)."""
+    texture_metres: float = TEXTURE_METRES
+    """World extent that one texture tile covers, metres."""
+    background: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """RGB in [0, 1] of rays that hit nothing (the sky)."""
 
 
 def _fractal_noise(rng: np.random.Generator, size: int, octaves: int = 6) -> np.ndarray:
@@ -183,7 +189,7 @@ def build_room(seed: int = 0) -> RoomScene:
 
 def sample_texture(scene: RoomScene, points: np.ndarray, normals: np.ndarray, material: np.ndarray) -> np.ndarray:
     """Triplanar texture lookup. points, normals (N, 3); material (N,) -> colours (N, 3) in [0, 1]."""
-    texel = TEXTURE_SIZE / TEXTURE_METRES
+    texel = TEXTURE_SIZE / scene.texture_metres
     weights = np.abs(normals) ** 4
     weights /= weights.sum(1, keepdims=True) + 1e-9
     colour = np.zeros((len(points), 3), np.float32)

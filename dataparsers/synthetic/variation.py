@@ -12,7 +12,7 @@ import numpy as np
 
 from dataparsers.synthetic.scene import TEXTURE_SIZE, RoomScene
 
-Motion = Literal["handheld", "rotation"]
+Motion = Literal["handheld", "rotation", "forward"]
 Texture = Literal["procedural", "smooth", "photos"]
 
 
@@ -22,9 +22,11 @@ class Variation:
 
     motion: Motion = "handheld"
     """'handheld': an arc through the room with a hand's shake; 'rotation': the same gaze from a point that moves
-    under 2 mm a frame (a camera turned on the spot)."""
+    under 2 mm a frame (a camera turned on the spot); 'forward': a car's camera along a street with a left turn."""
     speed: float = 1.0
-    """Multiplies the camera's motion a frame (1: about 0.5 degrees and 7 mm a frame)."""
+    """Multiplies the camera's motion a frame (1: about 0.5 degrees and 7 mm a frame; forward: 0.3 m a frame)."""
+    fov: Optional[float] = None
+    """Horizontal field of view, degrees (default: 58 in the room, 85 on the street)."""
     texture: Texture = "procedural"
     """'procedural': the room's own materials; 'smooth': the same at a third of the contrast, blurred (low-contrast
     walls); 'photos': the images of --photos tiled on every surface, about 1 m a tile (repetitive, like shelves)."""
@@ -40,6 +42,8 @@ class Variation:
     def check(self) -> None:
         if self.speed <= 0:
             raise ValueError(f"speed must be positive, got {self.speed}")
+        if self.fov is not None and not 10 <= self.fov <= 150:
+            raise ValueError(f"fov must be between 10 and 150 degrees, got {self.fov}")
         if self.blur < 1:
             raise ValueError(f"blur must be at least 1, got {self.blur}")
         if self.texture == "photos" and (self.photos is None or not Path(self.photos).is_dir()):

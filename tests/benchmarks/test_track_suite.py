@@ -18,11 +18,11 @@ def test_each_variation_is_in_both_halves_with_rooms_of_its_own(tmp_path):
     cases = generated_cases(tmp_path)
     tuning = [c for c in cases if c.half == "tuning"]
     validation = [c for c in cases if c.half == "validation"]
-    assert len(tuning) == len(validation) == 12
+    assert len(tuning) == len(validation) == 14
     assert [c.variation for c in tuning] == [c.variation for c in validation]
     assert not {c.seed for c in tuning} & {c.seed for c in validation}
     assert not {c.seed for c in cases} & {0, 1, 2}  # not the rooms of track_benchmark.py
-    assert {c.variation.motion for c in tuning} == {"handheld", "rotation"}
+    assert {c.variation.motion for c in tuning} == {"handheld", "rotation", "forward"}
     assert {c.variation.texture for c in tuning} == {"procedural", "smooth", "photos"}
 
 

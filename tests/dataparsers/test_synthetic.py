@@ -142,3 +142,33 @@ def test_motion_blur_averages_renders_along_the_motion(tmp_path):
     energy = lambda g: np.abs(cv2.Laplacian(g.astype(np.float32), cv2.CV_32F)).mean()  # noqa: E731
     assert energy(read(blurred)) < 0.9 * energy(read(sharp))
     assert np.loadtxt(sharp / "traj.txt").tolist() == np.loadtxt(blurred / "traj.txt").tolist()  # same poses
+
+
+def test_a_street_path_drives_forward_turns_left_and_stays_on_the_road():
+    from dataparsers.synthetic.street import StreetLayout, build_street, street_path
+
+    for speed in (1.0, 4.0):
+        poses = street_path(150, seed=7, speed=speed)
+        steps = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
+        assert np.allclose(np.median(steps), 0.3 * speed, rtol=0.05)  # metres a frame
+        forward = poses[:, :3, 2]  # the optical axis in the world
+        assert forward[0, 0] > 0.99 and forward[-1, 1] > 0.99  # from +x to +y: a left turn of 90 degrees
+        assert np.all(np.abs(poses[:, 2, 3] - 1.6) < 0.05)  # a car's camera height
+        street = build_street(7, StreetLayout.for_path(150, speed))
+        _, clearance, _ = trimesh.proximity.closest_point(street.mesh, poses[:, :3, 3])
+        assert clearance.min() > 1.5  # never inside a car, a pole or a building
+
+
+def test_a_street_sequence_has_a_wide_view_a_sky_and_no_depth_beyond_ten_metres(tmp_path):
+    from dataparsers.synthetic.variation import Variation
+
+    root = generate_sequence(tmp_path / "street", num_frames=2, width=64, height=48, seed=3,
+                             variation=Variation(motion="forward"))
+    cam = json.loads((root / "cam.json").read_text())
+    assert abs(2 * np.degrees(np.arctan(cam["width"] / 2 / cam["fx"])) - 85.0) < 1e-6
+    depth = cv2.imread(str(root / "results" / "depth000001.png"), cv2.IMREAD_UNCHANGED).astype(float) / DEPTH_SCALE
+    rgb = cv2.imread(str(root / "results" / "frame000001.jpg"))[..., ::-1].astype(float)
+    sky = depth[:4] == 0
+    assert sky.mean() > 0.3  # the sky, or façades beyond 10 m, over the top rows
+    assert np.abs(rgb[:4][sky] - np.array([0.65, 0.78, 0.92]) * 255).max(-1).min() < 8  # some of it the sky's colour
+    assert (depth[-4:] > 0).all() and depth.max() <= 10.0  # the road below, near
