@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 import torch
@@ -40,7 +42,8 @@ def depth_checkpoints(tmp_path_factory):
     torch.save(state, folder / "omnidata_depth_dpt_hybrid.pth")
     torch.save({"state_dict": {f"model.{k}": v for k, v in state.items()}, "epoch": 1},
                folder / "omnidata_dpt_depth_v2.ckpt")
-    return network, folder
+    yield network, folder
+    shutil.rmtree(folder, ignore_errors=True)  # (about 1 GB: not kept to the end of the test run)
 
 
 def test_the_network_has_the_published_parameter_names_and_shapes(depth_checkpoints):
