@@ -131,7 +131,7 @@ class Tracker(EdgeMeasurement, WindowOptimisation, SlidingWindow):
         self._append(index, frame, image)
         good = self._add_edges(self.n - 1)
         if not self.initialized:
-            if self.n >= self.config.init_frames:
+            if self.n >= self.config.init_frames or self._init_baseline_reached():
                 self._initialise()
                 self.initialized = True
                 self.initialisations += 1
@@ -273,6 +273,19 @@ class Tracker(EdgeMeasurement, WindowOptimisation, SlidingWindow):
             self._restore(result_flat)
         if self.config.outlier_px > 0:  # then without the correspondences that the solution found wrong
             self._optimise(self.config.init_iterations, gated=True)
+
+    def _init_baseline_reached(self) -> bool:
+        """Before `init_frames`, from the third frame on: the first frame's patches found in the newest frame have
+        moved `init_flow_px` there (median). Fast motion then starts from frames that still overlap."""
+        if self.config.init_flow_px <= 0 or self.n < 3:
+            return False
+        e = self.num_edges
+        found = ((self.edge_src[:e] == self.frame_index[0]) & (self.edge_dst[:e] == self.frame_index[self.n - 1])
+                 & (self.edge_weight[:e, 0] > 0))
+        if found.sum() < self.config.min_good_edges:
+            return False
+        flow = self.edge_target[:e][found] - self.uv[0, self.edge_patch[:e][found]].numpy()
+        return float(np.median(np.linalg.norm(flow, axis=1))) >= self.config.init_flow_px
 
     def _window_state(self) -> tuple[torch.Tensor, torch.Tensor]:
         """A copy of the window's poses and inverse depths, for `_restore`."""

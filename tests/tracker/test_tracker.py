@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import logging
 import shutil
 
 import cv2
@@ -245,3 +246,23 @@ def test_a_fast_camera_is_placed_from_its_correspondences_before_the_outlier_gat
     predicted, _ = _track(stream, range(80), newest_pose_iterations=0)
     assert ate(placed.world_from_cam, gt).rmse < 0.01 * path
     assert ate(predicted.world_from_cam, gt).rmse > 0.05 * path  # the failure the placement removes
+
+
+
+def _initial_frames(caplog) -> list[int]:
+    return [int(r.getMessage().split()[-2]) for r in caplog.records if r.getMessage().startswith("tracker initialised on")]
+
+
+def test_initialisation_starts_once_the_first_patches_have_moved_far_enough(sequence, caplog):
+    """`init_flow_px`: at 10 times the room's motion (about 12 px a frame here) the tracker starts on the frames whose
+    patches have moved 32 px from the first; at the room's own motion, and with the rule off, it waits for
+    `init_frames`."""
+    caplog.set_level(logging.INFO, logger="tracker.tracker")
+    assert TrackerConfig().init_flow_px == 32.0
+    _track(sequence, range(0, 20))
+    fast, _ = _track(sequence, range(0, 200, 10))
+    _track(sequence, range(0, 200, 10), init_flow_px=0.0)
+    slow_frames, fast_frames, off_frames = _initial_frames(caplog)
+    assert slow_frames == off_frames == TrackerConfig().init_frames
+    assert 3 <= fast_frames < TrackerConfig().init_frames
+    assert len(fast.timestamps) == 20  # (how well such a start tracks is the suite's to judge: benchmarks/track_suite.py)
