@@ -47,8 +47,10 @@ def open_stream(
     stride: int = 1,
     resize: Optional[tuple[int, int]] = None,
     calibration: Optional[Path] = None,
+    fov: Optional[float] = None,
 ) -> FrameStream:
-    """Opens a sequence of any supported layout and applies start/end/stride and resize.
+    """Opens a sequence of any supported layout and applies start/end/stride and resize (`calibration`, `fov`: an
+    image folder's or a video's calibration file, or its horizontal field of view in degrees where it has none).
 
     Raises `DataError` (only) for anything wrong with the data: the message names the file and the problem."""
     path = Path(path)
@@ -59,7 +61,7 @@ def open_stream(
         raise DataError(f"{path}: unknown format {name!r} (known: {', '.join(READERS)})")
     reader = READERS[name][1]
     try:
-        stream = read_images(path, calibration) if name == "images" else reader(path)
+        stream = read_images(path, calibration, fov) if name == "images" else reader(path)
     except DataError:
         raise
     except (OSError, ValueError, IndexError, KeyError, UnicodeDecodeError) as err:

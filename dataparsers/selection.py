@@ -19,6 +19,9 @@ class FrameSelection:
     calibration: Optional[Path] = None
     """Calibration file (fx fy cx cy [k1 k2 p1 p2 [k3]]) for an image folder or a video; default: calib.txt beside
     the frames."""
+    fov: Optional[float] = None
+    """Horizontal field of view (degrees) of an image folder or a video without a calibration file: pinhole
+    intrinsics centred on the image (else a JPEG's EXIF 35 mm focal length is used, said in a warning)."""
     start: int = 0
     """First frame (position in the sequence)."""
     end: Optional[int] = None
@@ -33,6 +36,7 @@ class FrameSelection:
 
     def open_stream(self, data: Path) -> FrameStream:
         """The selected frames of the sequence at `data`; a `DataError` names the file and the problem."""
-        stream = open_stream(data, self.format, self.start, self.end, self.stride, self.resize, self.calibration)
+        stream = open_stream(data, self.format, self.start, self.end, self.stride, self.resize, self.calibration,
+                             self.fov)
         stream.skip_bad_frames = self.skip_bad_frames
         return stream

@@ -116,8 +116,43 @@ def test_video_with_calibration(layouts, tmp_path):
     (tmp_path / "clip.txt").unlink()
     # Without one, the message says how to give it and proposes a 65 degree field of view at the video's size.
     with pytest.raises(DataError, match=r"clip.avi: no calibration file.*calib.txt.*--calibration FILE.*64x48.*"
-                                        r"50\.2 50\.2 32\.0 24\.0"):
+                                        r"50\.2 50\.2 32\.0 24\.0 \(or give --fov 65\)"):
         open_stream(video)
+    # With --fov, a pinhole camera of that horizontal field of view, said in a warning.
+    guessed = open_stream(video, fov=90.0).native_intrinsics
+    assert (guessed.fx, guessed.fy) == pytest.approx((32.0, 32.0))
+    assert (guessed.cx, guessed.cy, guessed.distortion) == (32.0, 24.0, None)
+
+
+def test_frames_without_a_calibration_take_the_fov_or_the_exif_focal_length(layouts, tmp_path, caplog):
+    import shutil
+
+    from PIL import Image
+
+    root = tmp_path / "frames"
+    shutil.copytree(layouts["images"], root)
+    (root / "calib.txt").unlink()
+    with pytest.raises(DataError, match="no calibration file"):
+        open_stream(root)
+    intrinsics = open_stream(root, fov=60.0).native_intrinsics
+    assert intrinsics.fx == pytest.approx(32.0 / np.tan(np.radians(30.0))) and intrinsics.cx == 32.0
+    assert "no calibration file; intrinsics from --fov 60 degrees" in caplog.text
+    with pytest.raises(DataError, match="--fov must be .* between 1 and 179 degrees, got 0.5"):
+        open_stream(root, fov=0.5)
+    # A JPEG's EXIF focal length in 35 mm terms: f = f35 / 43.27 mm times the image's diagonal in pixels.
+    jpegs = tmp_path / "jpegs"
+    jpegs.mkdir()
+    for i, path in enumerate(sorted(root.glob("*.png"))):
+        exif = Image.Exif()
+        exif.get_ifd(0x8769)[0xA405] = 26  # FocalLengthIn35mmFilm
+        Image.open(path).convert("RGB").save(jpegs / f"frame_{i:04d}.jpg", exif=exif)
+    intrinsics = open_stream(jpegs).native_intrinsics
+    assert intrinsics.fx == pytest.approx(26.0 / np.hypot(36.0, 24.0) * np.hypot(64, 48))
+    assert "EXIF focal length (26 mm in 35 mm terms)" in caplog.text
+    # A calibration file wins over --fov.
+    (jpegs / "calib.txt").write_text("50 50 31.5 23.5\n")
+    assert open_stream(jpegs, fov=60.0).native_intrinsics.fx == 50.0
+    assert "--fov 60 is not" in caplog.text
 
 
 @pytest.mark.parametrize(
