@@ -38,9 +38,9 @@ class TrackerConfig:
     """Damping of the constant-velocity motion model that predicts each new pose (1: the full last motion)."""
     init_frames: int = 8
     """Frames collected (with enough motion) before initialisation."""
-    init_flow_px: float = 32.0
+    init_flow_px: float = 0.0
     """Initialisation starts sooner, from 3 frames on, once the first frame's patches found in the newest frame have
-    moved this far there (median, pixels); 0: always `init_frames`."""
+    moved this far there (median, pixels; 32 suits fast starts); 0, the default: always `init_frames`."""
     init_patience: int = 300
     """Frames to wait for the motion and texture that initialisation needs before tracking stops with the reason
     (0: wait to the end of the sequence)."""

@@ -254,14 +254,14 @@ def _initial_frames(caplog) -> list[int]:
 
 
 def test_initialisation_starts_once_the_first_patches_have_moved_far_enough(sequence, caplog):
-    """`init_flow_px`: at 10 times the room's motion (about 12 px a frame here) the tracker starts on the frames whose
-    patches have moved 32 px from the first; at the room's own motion, and with the rule off, it waits for
-    `init_frames`."""
+    """`init_flow_px` 32: at 10 times the room's motion (about 12 px a frame here) the tracker starts on the frames
+    whose patches have moved 32 px from the first; at the room's own motion, and with the rule off (the default), it
+    waits for `init_frames`."""
     caplog.set_level(logging.INFO, logger="tracker.tracker")
-    assert TrackerConfig().init_flow_px == 32.0
-    _track(sequence, range(0, 20))
-    fast, _ = _track(sequence, range(0, 200, 10))
-    _track(sequence, range(0, 200, 10), init_flow_px=0.0)
+    assert TrackerConfig().init_flow_px == 0.0
+    _track(sequence, range(0, 20), init_flow_px=32.0)
+    fast, _ = _track(sequence, range(0, 200, 10), init_flow_px=32.0)
+    _track(sequence, range(0, 200, 10))
     slow_frames, fast_frames, off_frames = _initial_frames(caplog)
     assert slow_frames == off_frames == TrackerConfig().init_frames
     assert 3 <= fast_frames < TrackerConfig().init_frames
