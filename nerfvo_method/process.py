@@ -63,11 +63,25 @@ def run_config(args: ProcessArgs):
     return config
 
 
+def train(config) -> None:
+    """What `ns-train` runs per process (nerfstudio's `train_loop`: seeds, trainer setup, training), without
+    importing `nerfstudio.scripts.train`, whose import of every registered method costs 5-6 s on a 2-core CPU."""
+    import random
+
+    import numpy as np
+    import torch
+
+    random.seed(config.machine.seed)
+    np.random.seed(config.machine.seed)
+    torch.manual_seed(config.machine.seed)
+    trainer = config.setup(local_rank=0, world_size=1)
+    trainer.setup()
+    trainer.train()
+
+
 def process(args: ProcessArgs, console) -> Path:
     """Runs the tracking (and mapping) and writes the dataset; returns the path of transforms.json. Stopped by a
     signal, it writes the dataset from what was computed, then exits with the signal's status."""
-    from nerfstudio.scripts.train import train_loop
-
     from nerfvo_method.dataset_export import export_dataset, parse_frames
     from tracker.trajectory_io import read_lost_timestamps
 
@@ -78,7 +92,7 @@ def process(args: ProcessArgs, console) -> Path:
     config.save_config()  # resolves the profile and opens the data: a data error is one line here
     stopped = None
     try:
-        train_loop(local_rank=0, world_size=1, config=config)
+        train(config)
     except SystemExit as stop:
         # A stop signal (exit status 128 + its number) has saved a checkpoint and the trajectories so far: the
         # dataset is written from them. Any other exit (a failure, already said) ends here.
