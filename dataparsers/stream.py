@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Iterator, Optional, Sequence
@@ -16,6 +17,12 @@ from dataparsers.image_files import read_image
 from dataparsers.video import SequentialVideo
 
 LOGGER = logging.getLogger(__name__)
+
+
+def focal_from_fov(width: float, fov_deg: float) -> float:
+    """The focal length (pixels) of a pinhole camera `width` pixels wide with a horizontal field of view of
+    `fov_deg` degrees."""
+    return float(width / (2 * math.tan(math.radians(fov_deg) / 2)))
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,8 @@ from pathlib import Path
 from typing import Optional
 
 from dataparsers.readers.common import image_size, images_in
-from dataparsers.stream import DataError, FrameRecord, FrameStream, Intrinsics, intrinsics_from, read_numbers
+from dataparsers.stream import (DataError, FrameRecord, FrameStream, Intrinsics, focal_from_fov, intrinsics_from,
+                                read_numbers)
 
 LOGGER = logging.getLogger(__name__)
 
@@ -42,7 +43,7 @@ GUESSED_FOV_DEGREES = 65.0
 
 def missing_calibration(root: Path, width: int, height: int) -> DataError:
     """The error for frames without a calibration: how to give one, and a field-of-view guess to start from."""
-    f = width / (2 * math.tan(math.radians(GUESSED_FOV_DEGREES) / 2))
+    f = focal_from_fov(width, GUESSED_FOV_DEGREES)
     return DataError(
         f"{root}: no calibration file. Put a calib.txt beside the frames (one line, in pixels: fx fy cx cy "
         f"[k1 k2 p1 p2 [k3]]) or give --calibration FILE. OpenCV's calibrateCamera on a chessboard gives one; "
@@ -75,7 +76,7 @@ def guessed_intrinsics(root: Path, width: int, height: int, fov: Optional[float]
     if fov is not None:
         if not 1.0 <= fov <= 179.0:
             raise DataError(f"{root}: --fov must be a horizontal field of view between 1 and 179 degrees, got {fov}")
-        f = width / (2 * math.tan(math.radians(fov) / 2))
+        f = focal_from_fov(width, fov)
         source = f"--fov {fov:g} degrees"
     else:
         focal_35mm = exif_focal_35mm(first_image) if first_image is not None else None

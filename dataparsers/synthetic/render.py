@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from dataparsers.stream import Intrinsics
+from dataparsers.stream import Intrinsics, focal_from_fov
 from dataparsers.synthetic.scene import RoomScene, sample_texture
 
 
 def default_camera(width: int, height: int, fov_deg: float | None = None) -> Intrinsics:
     """A camera of `fov_deg` horizontal field of view (None: about 58 degrees, f = 0.9 width), square pixels,
     principal point at the image centre."""
-    f = 0.9 * width if fov_deg is None else width / 2 / np.tan(np.radians(fov_deg) / 2)
+    f = 0.9 * width if fov_deg is None else focal_from_fov(width, fov_deg)
     return Intrinsics(width, height, f, f, (width - 1) / 2.0, (height - 1) / 2.0)
 
 

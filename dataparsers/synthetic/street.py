@@ -19,6 +19,8 @@ STEP_METRES = 0.3
 """Distance driven a frame at speed 1, metres."""
 HALF_WIDTH = 6.0
 """Half the distance between the façades, metres."""
+FOV_DEGREES = 85.0
+"""The street camera's horizontal field of view by default, degrees (a car's wide view)."""
 
 
 @dataclass(frozen=True)

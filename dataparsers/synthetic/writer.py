@@ -11,7 +11,7 @@ import numpy as np
 
 from dataparsers.synthetic.render import default_camera, handheld_path, make_intersector, render_frame
 from dataparsers.synthetic.scene import build_room
-from dataparsers.synthetic.street import StreetLayout, build_street, street_path
+from dataparsers.synthetic.street import FOV_DEGREES, StreetLayout, build_street, street_path
 from dataparsers.synthetic.variation import Variation, apply_texture, sensor
 
 DEPTH_SCALE = 6553.5
@@ -40,7 +40,7 @@ def generate_sequence(
     variation.check()
     if variation.motion == "forward":
         scene = build_street(seed, StreetLayout.for_path(num_frames, variation.speed))
-        camera = default_camera(width, height, 85.0 if variation.fov is None else variation.fov)
+        camera = default_camera(width, height, FOV_DEGREES if variation.fov is None else variation.fov)
         path = partial(street_path, num_frames, seed=seed, speed=variation.speed)
     else:
         scene = build_room(seed)

@@ -248,7 +248,6 @@ def test_a_fast_camera_is_placed_from_its_correspondences_before_the_outlier_gat
     assert ate(predicted.world_from_cam, gt).rmse > 0.05 * path  # the failure the placement removes
 
 
-
 def _initial_frames(caplog) -> list[int]:
     return [int(r.getMessage().split()[-2]) for r in caplog.records if r.getMessage().startswith("tracker initialised on")]
 
