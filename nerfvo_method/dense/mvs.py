@@ -49,15 +49,19 @@ def plane_sweep(reference: np.ndarray, sources: list[np.ndarray], K: np.ndarray,
     std_r = np.sqrt(var_r)
     K_inv = np.linalg.inv(K)
     inv_depths = np.linspace(1.0 / depth_range[1], 1.0 / depth_range[0], config.planes)
+    # Points on the plane z = d of the reference camera map into a source by H = K (R + t e3^T / d) K^-1
+    # = rotation + (1 / d) translation, (R, t) the source-from-reference motion: both parts once per source.
+    parts = []
+    for T in ref_from_src:
+        src_from_ref = np.linalg.inv(T)
+        R, t = src_from_ref[:3, :3], src_from_ref[:3, 3:4]
+        parts.append((K @ R @ K_inv, K @ t @ np.array([[0.0, 0.0, 1.0]]) @ K_inv))
     cost = np.full((config.planes, h, w), 2.0, np.float32)
     for p, inv_d in enumerate(inv_depths):
         total = np.zeros((h, w), np.float32)
         count = np.zeros((h, w), np.float32)
-        for src, T in zip(sources, ref_from_src):
-            src_from_ref = np.linalg.inv(T)
-            R, t = src_from_ref[:3, :3], src_from_ref[:3, 3:4]
-            # Points on the plane z = d of the reference camera map into the source by H = K (R + t e3^T / d) K^-1.
-            H = K @ (R + t @ np.array([[0.0, 0.0, inv_d]])) @ K_inv
+        for src, (rotation, translation) in zip(sources, parts):
+            H = rotation + inv_d * translation
             warped = cv2.warpPerspective(src, H, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                          borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0)
             valid = cv2.warpPerspective(np.ones_like(src), H, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
