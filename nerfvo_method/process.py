@@ -3,8 +3,13 @@ calib.txt, any dataset the project reads), optionally refines the keyframe poses
 nerfstudio dataset that any method trains on (`ns-train nerfacto --data OUT`).
 
     OUT/transforms.json, images/, images_2/, images_4/, depth/, sparse_pc.ply   the dataset (dataset_export.py)
-    OUT/nerfvo/                                                                  the nerfvo run it came from
-                                                                                 (config.yml, trajectories, keyframes)
+    OUT/nerfvo/                                                                  the nerfvo run it came from: the
+                                                                                 tracking (keyframes, trajectories);
+                                                                                 with --refine, config.yml and the
+                                                                                 checkpoint too
+
+--refine 0 runs the front end alone (`frontend.standalone`: no nerfstudio import, no trainer); --refine N the whole
+`ns-train nerfvo` configuration, which replays a finished tracking already in OUT/nerfvo rather than tracking again.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Optional
 
 import tyro
 
@@ -82,15 +88,49 @@ def train(config) -> None:
 def process(args: ProcessArgs, console) -> Path:
     """Runs the tracking (and mapping) and writes the dataset; returns the path of transforms.json. Stopped by a
     signal, it writes the dataset from what was computed, then exits with the signal's status."""
-    from nerfvo_method.dataset_export import export_dataset, parse_frames
-    from tracker.trajectory_io import read_lost_timestamps
+    from nerfvo_method.dataset_export import parse_frames
 
     parse_frames(args.frames)  # a wrong --frames fails before tracking, not after
     started = time.perf_counter()
+    run_dir, failure, stopped = (_track_only if args.refine == 0 else _track_and_refine)(args, console)
+    path = _write(args, run_dir, started, console)
+    if failure is not None:
+        raise SystemExit(f"nerfvo-process: {failure}; the dataset holds what was tracked before it")
+    if stopped is not None:
+        raise SystemExit(stopped)
+    return path
+
+
+def _track_only(args: ProcessArgs, console) -> tuple[Path, Optional[str], Optional[int]]:
+    """--refine 0: the front end alone (`frontend.standalone`), without nerfstudio. A finished tracking already in
+    OUT/nerfvo is reused. Returns (run folder, why tracking stopped early or None, the stop signal's exit status)."""
+    from dataparsers.stream import DataError
+    from nerfvo_method.frontend.standalone import run_frontend
+    from nerfvo_method.resume import unfinished_tracking
+    from tracker.signals import exit_code
+
+    run_dir = Path(args.output_dir) / RUN_FOLDER
+    if unfinished_tracking(run_dir) is None:
+        console.print(f"nerfvo-process: {run_dir} holds a finished tracking; the dataset is written from it "
+                      "(remove that folder to track again)")
+        return run_dir, None, None
+    try:
+        stream = args.selection.open_stream(args.data)
+        run = run_frontend(stream, args.tracker, args.dense, run_dir, console)
+    except DataError as err:
+        raise SystemExit(f"nerfvo-process: {err}") from None
+    if run.signum is not None:
+        console.print("nerfvo-process: stopped; writing the dataset from what was tracked so far")
+    if run.failure is not None and run.keyframes == 0:
+        raise SystemExit(f"nerfvo-process: {run.failure}")
+    return run_dir, run.failure, None if run.signum is None else exit_code(run.signum)
+
+
+def _track_and_refine(args: ProcessArgs, console) -> tuple[Path, Optional[str], Optional[int]]:
+    """--refine N: the whole `ns-train nerfvo` run, N mapping iterations. Returns as `_track_only`."""
     config = run_config(args)
     run_dir = config.get_base_dir()
     config.save_config()  # resolves the profile and opens the data: a data error is one line here
-    stopped = None
     try:
         train(config)
     except SystemExit as stop:
@@ -98,13 +138,22 @@ def process(args: ProcessArgs, console) -> Path:
         # dataset is written from them. Any other exit (a failure, already said) ends here.
         if not (isinstance(stop.code, int) and stop.code > 128 and (run_dir / "keyframes.txt").is_file()):
             raise
-        stopped = stop.code
         console.print("nerfvo-process: stopped; writing the dataset from what was tracked and refined so far")
+        return run_dir, None, stop.code
+    return run_dir, None, None
+
+
+def _write(args: ProcessArgs, run_dir: Path, started: float, console) -> Path:
+    """Writes the dataset from the run in `run_dir` and says what was written."""
+    from nerfvo_method.dataset_export import export_dataset
+    from tracker.trajectory_io import read_lost_timestamps
+
     tracked = time.perf_counter() - started
     runtime_path = run_dir / "runtime_tracking.json"
     runtime = json.loads(runtime_path.read_text()) if runtime_path.is_file() else {}
     lost = read_lost_timestamps(run_dir / "trajectory_tracking.txt")
-    path = export_dataset(run_dir, args.output_dir, "refined" if args.refine > 0 else "tracking", args.frames)
+    path = export_dataset(run_dir, args.output_dir, "refined" if args.refine > 0 else "tracking", args.frames,
+                          stream=args.selection.open_stream(args.data) if args.frames != "keyframes" else None)
     written = len(json.loads(path.read_text())["frames"])
     console.print(
         f"nerfvo-process: {written} frames written to {path} ({runtime.get('tracking_frames', '?')} tracked at "
@@ -115,8 +164,6 @@ def process(args: ProcessArgs, console) -> Path:
         f"({tracked:.0f} s tracking{' and mapping' if args.refine else ''})\n"
         f"next: ns-train nerfacto --data {args.output_dir}"
     )
-    if stopped is not None:
-        raise SystemExit(stopped)
     return path
 
 

@@ -52,6 +52,20 @@ def tiny_sequence(tmp_path_factory) -> Path:
     return generate_sequence(tmp_path_factory.mktemp("tiny") / "seq", num_frames=12, width=64, height=48, seed=3)
 
 
+def long_folder(tiny_sequence: Path, folder: Path, frames: int) -> Path:
+    """An image folder of `frames` frames going back and forth over the tiny sequence's 12 (hard links)."""
+    folder.mkdir()
+    sources = sorted((tiny_sequence / "results").glob("frame*.jpg"))
+    cycle = sources + sources[-2:0:-1]
+    for i in range(frames):
+        os.link(cycle[i % len(cycle)], folder / f"{i:05d}.jpg")
+    import json
+
+    c = json.loads((tiny_sequence / "cam.json").read_text())
+    (folder / "calib.txt").write_text(f"{c['fx']} {c['fy']} {c['cx']} {c['cy']}\n")
+    return folder
+
+
 def shared_data(name: str) -> Path:
     path = SHARED / "data" / name
     if not path.is_dir():

@@ -4,11 +4,15 @@ nerfvo's poses and on which stock nerfacto trains."""
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
 
-from conftest import run_command, sigterm_once_training
+from conftest import BIN, long_folder, run_command, sigterm_once_training
 
 
 @pytest.fixture(scope="module")
@@ -93,3 +97,53 @@ def test_a_stopped_run_still_writes_its_dataset(tiny_sequence, tmp_path):
     assert "writing the dataset from what was tracked and refined so far" in text and "Traceback" not in text
     frames = json.loads((out / "transforms.json").read_text())["frames"]
     assert len(frames) >= 3 and all((out / f["file_path"]).is_file() for f in frames)
+
+
+def test_the_tracker_s_poses_are_written_without_nerfstudio_and_a_refine_reuses_them(tiny_sequence, tmp_path):
+    """--refine 0 runs the front end alone (nerfstudio is never imported): the keyframes at the tracked poses with
+    their priors. A later --refine into the same folder replays that tracking instead of tracking again."""
+    from nerfvo_method.conventions import opencv_to_nerfstudio
+    from nerfvo_method.frontend.keyframe_files import read_pose_table
+
+    out = tmp_path / "dataset"
+    script = ("import sys; from nerfvo_method.process import entrypoint\n"
+              "try:\n    entrypoint()\n"
+              "finally:\n    print('imported nerfstudio:', any(m.startswith('nerfstudio') for m in sys.modules))")
+    result = subprocess.run([sys.executable, "-c", script, str(tiny_sequence), str(out)], cwd=tmp_path,
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert "imported nerfstudio: False" in result.stdout and f"next: ns-train nerfacto --data {out}" in result.stdout
+    run = out / "nerfvo"
+    frames, _, poses = read_pose_table(run / "keyframes.txt")
+    transforms = json.loads((out / "transforms.json").read_text())
+    assert len(transforms["frames"]) == len(frames) >= 3
+    for frame, pose in zip(transforms["frames"], poses):
+        assert np.allclose(frame["transform_matrix"], opencv_to_nerfstudio(pose), atol=1e-6)
+        assert (out / frame["depth_file_path"]).is_file() and (out / frame["file_path"]).is_file()
+    assert (run / "scene_transform.json").is_file() and not (run / "config.yml").exists()
+
+    result = run_command(["nerfvo-process", str(tiny_sequence), str(out), "--refine", "2"], cwd=tmp_path)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert (run / "nerfvo.log").read_text().count("nerfvo.tracking INFO: tracking ") == 1  # not tracked again
+    refined, _, _ = read_pose_table(run / "keyframes_refined.txt")
+    assert list(refined) == list(frames)
+
+
+def test_a_stopped_tracking_still_writes_its_dataset(tiny_sequence, tmp_path):
+    """SIGTERM while --refine 0 tracks: the frames tracked so far are written, and the exit status is 143."""
+    data = long_folder(tiny_sequence, tmp_path / "long", 3000)
+    out = tmp_path / "dataset"
+    process = subprocess.Popen([str(BIN / "nerfvo-process"), str(data), str(out), "--frames", "all"], cwd=tmp_path,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    trajectory = out / "nerfvo" / "trajectory_tracking.txt"
+    deadline = time.monotonic() + 180
+    while not trajectory.exists() and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.2)  # written every 50 frames tracked
+    assert process.poll() is None, process.communicate()
+    process.send_signal(signal.SIGTERM)
+    stdout, stderr = process.communicate(timeout=180)
+    assert process.returncode == 143, stdout[-3000:] + stderr[-3000:]
+    assert "stopped; writing the dataset from what was tracked so far" in stdout
+    assert "Traceback" not in stdout + stderr
+    frames = json.loads((out / "transforms.json").read_text())["frames"]
+    assert 50 <= len(frames) < 3000 and all((out / f["file_path"]).is_file() for f in frames)

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import BIN, sigterm_once_training
+from conftest import BIN, long_folder, sigterm_once_training
 from dataparsers.detect import open_stream
 from tracker.config import TrackerConfig
 from tracker.run import track_stream
@@ -64,23 +64,8 @@ def test_tracking_stops_between_frames_and_writes_what_it_tracked(tiny_sequence,
     assert np.loadtxt(out).shape == (10, 8) and np.isfinite(np.loadtxt(out)).all()
 
 
-def _long_folder(tiny_sequence: Path, folder: Path, frames: int) -> Path:
-    """An image folder of `frames` frames going back and forth over the tiny sequence's 12 (hard links)."""
-    folder.mkdir()
-    sources = sorted((tiny_sequence / "results").glob("frame*.jpg"))
-    cycle = sources + sources[-2:0:-1]
-    for i in range(frames):
-        os.link(cycle[i % len(cycle)], folder / f"{i:05d}.jpg")
-    cam = (tiny_sequence / "cam.json").read_text()
-    import json
-
-    c = json.loads(cam)
-    (folder / "calib.txt").write_text(f"{c['fx']} {c['fy']} {c['cx']} {c['cy']}\n")
-    return folder
-
-
 def test_nerfvo_track_on_sigterm_writes_the_trajectory_and_exits_143(tiny_sequence, tmp_path):
-    data = _long_folder(tiny_sequence, tmp_path / "long", 3000)
+    data = long_folder(tiny_sequence, tmp_path / "long", 3000)
     out = tmp_path / "traj.txt"
     process = subprocess.Popen([str(BIN / "nerfvo-track"), str(data), "--out", str(out)], cwd=tmp_path,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

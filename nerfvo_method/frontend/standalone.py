@@ -1,0 +1,87 @@
+"""The front end without a trainer: the tracker's process and the dense stage run over a whole stream into a run
+folder, as `ns-train nerfvo` runs them (the same `Frontend`, so the same keyframe files, trajectory and log), but
+without importing nerfstudio, whose import costs several seconds: what `nerfvo-process --refine 0` needs.
+
+    RUN/keyframes/, keyframes.txt, keyframes_index.txt   each keyframe, its prior and pose (`KeyframeWriter`)
+    RUN/trajectory_tracking.txt, runtime_tracking.json   every frame's pose, the tracking figures (the relay)
+    RUN/scene_transform.json                             once the stream is finished: a later `ns-train nerfvo` or
+                                                         `nerfvo-process --refine N` on RUN replays these keyframes
+    RUN/nerfvo.log
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+from dataparsers.stream import DataError, FrameStream
+from nerfvo_method.dense.stage import DenseStageConfig, make_dense_stage
+from tracker.config import TrackerConfig
+
+LOGGER = logging.getLogger("nerfvo")
+
+
+@dataclass(frozen=True)
+class FrontendRun:
+    """How a front-end run ended."""
+
+    keyframes: int
+    finished: bool
+    """The tracker reached the end of the stream and every keyframe has its prior."""
+    failure: Optional[str] = None
+    """What stopped it early (names the frame or file), or None."""
+    signum: Optional[int] = None
+    """The stop signal (SIGINT, SIGTERM, SIGHUP) that ended it early, or None."""
+
+
+def run_frontend(stream: FrameStream, tracker: TrackerConfig, dense: DenseStageConfig, run_dir: Path,
+                 console=None) -> FrontendRun:
+    """Tracks `stream` and computes its keyframes' priors into `run_dir`, with a progress bar on `console`. A tracking
+    failure or a stop signal ends it early; what was computed stays in `run_dir` and the result says why."""
+    from nerfvo_method.frontend.keyframe_store import KeyframeStore
+    from nerfvo_method.frontend.relay import Frontend, median_patch_depth
+    from nerfvo_method.frontend.run_log import log_to_run_dir, stop_logging
+    from nerfvo_method.scene_transform import SCENE_TRANSFORM, SceneTransform
+    from tracker.signals import stop_signals_as_request
+
+    if len(stream) < tracker.init_frames:
+        raise DataError(f"{stream.root}: {len(stream)} frames, fewer than the tracker needs ({tracker.init_frames})")
+    stage = make_dense_stage(dense, stream, fixed_poses=False)
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    handler = log_to_run_dir(run_dir)
+    store = KeyframeStore(len(stream), stream.intrinsics.height, stream.intrinsics.width)
+    frontend = Frontend(stream, tracker, stage, store, run_dir)
+    signum = None
+    try:
+        LOGGER.info("nerfvo: tracking %d frames of %s into %s", len(stream), stream.root, run_dir)
+        columns = (TextColumn("tracking"), BarColumn(), TextColumn("{task.completed}/{task.total} frames, "
+                   "{task.fields[fps]:.1f} fps, {task.fields[keyframes]} keyframes"), TimeRemainingColumn())
+        with stop_signals_as_request() as stop, Progress(*columns, console=console, transient=True) as progress:
+            task = progress.add_task("tracking", total=len(stream), fps=0.0, keyframes=0)
+            frontend.start()
+            while not frontend.done.wait(0.25):
+                status = frontend.status()
+                progress.update(task, completed=status.frames, fps=status.fps, keyframes=store.count)
+                if stop.signum is not None or frontend.error is not None:
+                    break
+            signum = stop.signum
+            if not frontend.done.is_set():
+                frontend.stop()
+            frontend.join(30)
+        finished = frontend.done.is_set() and frontend.error is None and signum is None
+        if finished and store.count:
+            poses, _, _ = store.poses()
+            SceneTransform.from_cameras(poses, scene_extent=median_patch_depth(store.keyframes)).save(
+                run_dir / SCENE_TRANSFORM)
+        status = frontend.status()
+        LOGGER.info("nerfvo: tracked %d frames at %.1f fps, %d keyframes%s", status.frames, status.fps, store.count,
+                    "" if finished else " (stopped early)")
+        failure = None if frontend.error is None else (str(frontend.error) or type(frontend.error).__name__)
+        return FrontendRun(store.count, finished, failure, signum)
+    finally:
+        stop_logging(handler)
