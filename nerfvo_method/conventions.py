@@ -6,8 +6,12 @@ axes (x right, y up, z back). The world frame is not changed by this conversion,
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import torch
+
+if TYPE_CHECKING:
+    import torch
 
 _FLIP_YZ = np.diag([1.0, -1.0, -1.0, 1.0])
 
@@ -24,6 +28,8 @@ def nerfstudio_to_opencv(world_from_cam: np.ndarray) -> np.ndarray:
 
 def opencv_to_nerfstudio_torch(world_from_cam: torch.Tensor) -> torch.Tensor:
     """Torch version of `opencv_to_nerfstudio` for (..., 3 or 4, 4) tensors."""
+    import torch
+
     flip = torch.tensor([1.0, -1.0, -1.0], dtype=world_from_cam.dtype, device=world_from_cam.device)
     out = world_from_cam.clone()
     out[..., :3, :3] = out[..., :3, :3] * flip

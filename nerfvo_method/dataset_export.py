@@ -14,6 +14,8 @@ nerfstudio method trains from nerfvo's poses (`ns-train nerfacto --data OUT`).
 from __future__ import annotations
 
 import json
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Iterator, Literal, Optional, Sequence
@@ -28,6 +30,8 @@ from tracker.trajectory_io import read_lost_timestamps, read_tum
 
 DEPTH_SCALE = 1000.0
 """uint16 depth value per unit of the tracker's scale (nerfstudio's default depth_unit_scale_factor is 1e-3)."""
+WRITES_IN_FLIGHT = 8
+"""Frames read and not yet written, at most, while the dataset is written."""
 DOWNSCALES = (2, 4)
 """The downscaled image copies written beside images/ (images_2/, images_4/), as ns-process-data writes them."""
 
@@ -121,39 +125,53 @@ def tracked_frames(run_dir: Path, stream, poses: str, every: int) -> Iterator[Da
         yield DatasetFrame(position, float(timestamps[position]), world_from_cam[position], stream.image(position))
 
 
+def _write_frame(out: Path, frame: DatasetFrame) -> dict:
+    """Writes one frame's images (and depth) into the dataset `out`; returns its transforms.json entry, with the
+    image's (width, height) as "size"."""
+    name = f"frame_{frame.position:06d}.png"
+    bgr = cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR)
+    size = bgr.shape[1], bgr.shape[0]
+    cv2.imwrite(str(out / "images" / name), bgr)
+    for factor in DOWNSCALES:
+        # nerfstudio reads images_F/ for --downscale-factor F and scales the intrinsics by 1 / F.
+        small = cv2.resize(bgr, (size[0] // factor, size[1] // factor), interpolation=cv2.INTER_AREA)
+        cv2.imwrite(str(out / f"images_{factor}" / name), small)
+    entry = {"file_path": f"images/{name}", "transform_matrix": opencv_to_nerfstudio(frame.world_from_cam).tolist(),
+             "timestamp": frame.timestamp, "size": size}
+    if frame.depth is not None:
+        depth = np.nan_to_num(frame.depth, nan=0.0, posinf=0.0, neginf=0.0)
+        depth = np.clip(depth * DEPTH_SCALE + 0.5, 0, 65535).astype(np.uint16)
+        for factor in (1, *DOWNSCALES):  # depth/, then depths_F/ (nerfstudio's name for the downscaled depth)
+            folder = out / ("depth" if factor == 1 else f"depths_{factor}")
+            folder.mkdir(exist_ok=True)
+            small = depth[::factor, ::factor][: size[1] // factor, : size[0] // factor]
+            cv2.imwrite(str(folder / name), small)
+        entry["depth_file_path"] = f"depth/{name}"
+    return entry
+
+
 def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[DatasetFrame], keyframes: list) -> Path:
     """Writes `frames` (images, depth where each has it, poses), PINHOLE intrinsics (fx, fy, cx, cy, OpenCV pixel
     centres) and the keyframes' patches (none: no point cloud) as a nerfstudio dataset in `out`; returns the path of
     transforms.json."""
-    import open3d as o3d
+    import importlib
 
     out = Path(out)
     fx, fy, cx, cy = (float(v) for v in intrinsics[:4])
     for folder in ("images", *(f"images_{f}" for f in DOWNSCALES)):
         (out / folder).mkdir(parents=True, exist_ok=True)
     written: list[dict] = []
-    size = None
-    for frame in frames:
-        name = f"frame_{frame.position:06d}.png"
-        bgr = cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR)
-        size = bgr.shape[1], bgr.shape[0]
-        cv2.imwrite(str(out / "images" / name), bgr)
-        for factor in DOWNSCALES:
-            # nerfstudio reads images_F/ for --downscale-factor F and scales the intrinsics by 1 / F.
-            small = cv2.resize(bgr, (size[0] // factor, size[1] // factor), interpolation=cv2.INTER_AREA)
-            cv2.imwrite(str(out / f"images_{factor}" / name), small)
-        entry = {"file_path": f"images/{name}", "transform_matrix": opencv_to_nerfstudio(frame.world_from_cam).tolist(),
-                 "timestamp": frame.timestamp}
-        if frame.depth is not None:
-            depth = np.nan_to_num(frame.depth, nan=0.0, posinf=0.0, neginf=0.0)
-            depth = np.clip(depth * DEPTH_SCALE + 0.5, 0, 65535).astype(np.uint16)
-            for factor in (1, *DOWNSCALES):  # depth/, then depths_F/ (nerfstudio's name for the downscaled depth)
-                folder = out / ("depth" if factor == 1 else f"depths_{factor}")
-                folder.mkdir(exist_ok=True)
-                small = depth[::factor, ::factor][: size[1] // factor, : size[0] // factor]
-                cv2.imwrite(str(folder / name), small)
-            entry["depth_file_path"] = f"depth/{name}"
-        written.append(entry)
+    # The frames are read here, in order, and written by two threads (OpenCV's encoders release the interpreter),
+    # at most WRITES_IN_FLIGHT at a time so that a long sequence is never held in memory.
+    with ThreadPoolExecutor(2, thread_name_prefix="nerfvo-export") as pool:
+        open3d = pool.submit(importlib.import_module, "open3d")  # (0.6 s, beside the first frames' writing)
+        pending: deque = deque()
+        for frame in frames:
+            pending.append(pool.submit(_write_frame, out, frame))
+            if len(pending) >= WRITES_IN_FLIGHT:
+                written.append(pending.popleft().result())
+        written.extend(job.result() for job in pending)
+        o3d = open3d.result()
     if not written:
         raise SystemExit(f"nerfvo-export-dataset: no frames to write to {out} (every frame lost?)")
     if keyframes:
@@ -161,6 +179,9 @@ def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[Datas
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.concatenate(points)))
         cloud.colors = o3d.utility.Vector3dVector(np.concatenate(colours).astype(np.float64) / 255.0)
         o3d.io.write_point_cloud(str(out / "sparse_pc.ply"), cloud)
+    size = written[-1]["size"]
+    for entry in written:
+        del entry["size"]
     transforms = {
         "camera_model": "PINHOLE", "w": int(size[0]), "h": int(size[1]), "fl_x": fx, "fl_y": fy,
         # nerfstudio's pixel centres are at half-integers, OpenCV's at integers.

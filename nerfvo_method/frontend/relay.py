@@ -54,8 +54,11 @@ class Frontend:
     """Owns the tracker's process and the two threads; the store stays the datamanager's."""
 
     def __init__(self, stream, tracker_config: TrackerConfig, stage: DenseStage, store: KeyframeStore,
-                 run_dir: Path, fps: Optional[float] = None, queue_size: int = 8):
+                 run_dir: Path, fps: Optional[float] = None, queue_size: int = 8, started=None):
+        """`started`: the tracker's process, already started on `stream` (`start_tracker_process`); None: `start()`
+        starts it."""
         self.stream, self.tracker_config, self.stage, self.store = stream, tracker_config, stage, store
+        self._started = started
         self.run_dir = Path(run_dir)
         self.fps = fps
         self.writer = KeyframeWriter(self.run_dir)
@@ -135,21 +138,12 @@ class Frontend:
                 continue
 
     def _track(self) -> None:
-        """Starts the tracker process and relays its messages: events to the dense thread, trajectories to
-        `trajectory()` and the run directory, a failure to `error`."""
-        import multiprocessing as mp
-        from dataclasses import replace
+        """Starts the tracker process (unless it was given) and relays its messages: events to the dense thread,
+        trajectories to `trajectory()` and the run directory, a failure to `error`."""
+        from nerfvo_method.frontend.tracking_process import TrackingFailed, TrajectorySnapshot, start_tracker_process
 
-        from nerfvo_method.frontend.tracking_process import TrackingFailed, TrajectorySnapshot, run_tracker
-
-        context = mp.get_context("spawn")  # no fork of a process that holds torch's threads
-        messages = context.Queue(maxsize=64)
-        stop = context.Event()
-        stream = replace(self.stream, _video=None, _undistort_maps=None)  # no open handles across processes
-        process = context.Process(target=run_tracker, name="nerfvo-tracker",
-                                  args=(stream, self.tracker_config, self.run_dir, self.fps, messages, stop),
-                                  daemon=True)
-        process.start()
+        started = self._started or start_tracker_process(self.stream, self.tracker_config, self.run_dir, self.fps)
+        process, messages, stop = started.process, started.messages, started.stop
         self._process = process
         try:
             while True:

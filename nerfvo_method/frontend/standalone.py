@@ -42,11 +42,8 @@ def run_frontend(stream: FrameStream, tracker: TrackerConfig, dense: DenseStageC
                  console=None) -> FrontendRun:
     """Tracks `stream` and computes its keyframes' priors into `run_dir`, with a progress bar on `console`. A tracking
     failure or a stop signal ends it early; what was computed stays in `run_dir` and the result says why."""
-    from nerfvo_method.frontend.keyframe_store import KeyframeStore
-    from nerfvo_method.frontend.relay import Frontend, median_patch_depth
     from nerfvo_method.frontend.run_log import log_to_run_dir, stop_logging
-    from nerfvo_method.scene_transform import SCENE_TRANSFORM, SceneTransform
-    from tracker.signals import stop_signals_as_request
+    from nerfvo_method.frontend.tracking_process import start_tracker_process
 
     if len(stream) < tracker.init_frames:
         raise DataError(f"{stream.root}: {len(stream)} frames, fewer than the tracker needs ({tracker.init_frames})")
@@ -54,11 +51,18 @@ def run_frontend(stream: FrameStream, tracker: TrackerConfig, dense: DenseStageC
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     handler = log_to_run_dir(run_dir)
+    LOGGER.info("nerfvo: tracking %d frames of %s into %s", len(stream), stream.root, run_dir)
+    # The tracker's process first: its start-up (torch, the tracker) overlaps this one's imports below.
+    started = start_tracker_process(stream, tracker, run_dir, None)
+    from nerfvo_method.frontend.keyframe_store import KeyframeStore
+    from nerfvo_method.frontend.relay import Frontend, median_patch_depth
+    from nerfvo_method.scene_transform import SCENE_TRANSFORM, SceneTransform
+    from tracker.signals import stop_signals_as_request
+
     store = KeyframeStore(len(stream), stream.intrinsics.height, stream.intrinsics.width)
-    frontend = Frontend(stream, tracker, stage, store, run_dir)
+    frontend = Frontend(stream, tracker, stage, store, run_dir, started=started)
     signum = None
     try:
-        LOGGER.info("nerfvo: tracking %d frames of %s into %s", len(stream), stream.root, run_dir)
         columns = (TextColumn("tracking"), BarColumn(), TextColumn("{task.completed}/{task.total} frames, "
                    "{task.fields[fps]:.1f} fps, {task.fields[keyframes]} keyframes"), TimeRemainingColumn())
         with stop_signals_as_request() as stop, Progress(*columns, console=console, transient=True) as progress:

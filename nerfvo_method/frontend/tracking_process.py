@@ -44,6 +44,34 @@ class TrackingFailed:
     """Names the frame or file and the problem."""
 
 
+@dataclass
+class TrackerProcess:
+    """The tracker's process and its two channels, started by `start_tracker_process`."""
+
+    process: object
+    """The `multiprocessing.Process` (spawned)."""
+    messages: object
+    """Its bounded queue of events, `TrajectorySnapshot`s and `TrackingFailed`."""
+    stop: object
+    """The event that asks it to stop after the frame in hand."""
+
+
+def start_tracker_process(stream, config: TrackerConfig, run_dir: Path, fps: Optional[float]) -> TrackerProcess:
+    """Spawns `run_tracker` on `stream` (a `FrameStream`; its open handles stay here). It imports only the standard
+    library, so a caller may start the tracker before its own heavier imports and overlap the two start-ups."""
+    import multiprocessing as mp
+    from dataclasses import replace
+
+    context = mp.get_context("spawn")  # no fork of a process that holds torch's threads
+    messages = context.Queue(maxsize=64)
+    stop = context.Event()
+    stream = replace(stream, _video=None, _undistort_maps=None)  # no open handles across processes
+    process = context.Process(target=run_tracker, name="nerfvo-tracker",
+                              args=(stream, config, Path(run_dir), fps, messages, stop), daemon=True)
+    process.start()
+    return TrackerProcess(process, messages, stop)
+
+
 class ParentGone(Exception):
     """The process that started the tracker has died."""
 
