@@ -34,18 +34,22 @@ def so3_exp(w: torch.Tensor) -> torch.Tensor:
 
 
 def se3_exp(xi: torch.Tensor) -> torch.Tensor:
-    """(..., 6) twist (v, w) -> (..., 4, 4) rigid transform."""
+    """(..., 6) twist (v, w) -> (..., 4, 4) rigid transform. The rotation is `so3_exp(w)`, computed here from the
+    same terms (the same values, half the small tensor operations)."""
     v, w = xi[..., :3], xi[..., 3:]
     theta2 = (w * w).sum(-1, keepdim=True)[..., None]
     theta = torch.sqrt(theta2.clamp_min(1e-24))
     small = theta2 < 1e-10
     K = hat(w)
-    b = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / theta2.clamp_min(1e-24))
-    c = torch.where(small, 1.0 / 6 - theta2 / 120, (theta - torch.sin(theta)) / (theta2 * theta).clamp_min(1e-30))
+    KK = K @ K
+    sin, cos = torch.sin(theta), torch.cos(theta)
+    a = torch.where(small, 1 - theta2 / 6, sin / theta)
+    b = torch.where(small, 0.5 - theta2 / 24, (1 - cos) / theta2.clamp_min(1e-24))
+    c = torch.where(small, 1.0 / 6 - theta2 / 120, (theta - sin) / (theta2 * theta).clamp_min(1e-30))
     eye = torch.eye(3, dtype=xi.dtype, device=xi.device).expand(K.shape)
-    V = eye + b * K + c * (K @ K)
+    V = eye + b * K + c * KK
     out = torch.zeros(xi.shape[:-1] + (4, 4), dtype=xi.dtype, device=xi.device)
-    out[..., :3, :3] = so3_exp(w)
+    out[..., :3, :3] = eye + a * K + b * KK
     out[..., :3, 3] = (V @ v[..., None])[..., 0]
     out[..., 3, 3] = 1
     return out
