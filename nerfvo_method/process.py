@@ -105,7 +105,7 @@ def _track_only(args: ProcessArgs, console) -> tuple[Path, Optional[str], Option
     """--refine 0: the front end alone (`frontend.standalone`), without nerfstudio. A finished tracking already in
     OUT/nerfvo is reused. Returns (run folder, why tracking stopped early or None, the stop signal's exit status)."""
     from dataparsers.stream import DataError
-    from nerfvo_method.frontend.standalone import run_frontend
+    from nerfvo_method.frontend.standalone import MIN_KEYFRAMES, run_frontend
     from nerfvo_method.resume import unfinished_tracking
     from tracker.signals import exit_code
 
@@ -121,8 +121,8 @@ def _track_only(args: ProcessArgs, console) -> tuple[Path, Optional[str], Option
         raise SystemExit(f"nerfvo-process: {err}") from None
     if run.signum is not None:
         console.print("nerfvo-process: stopped; writing the dataset from what was tracked so far")
-    if run.failure is not None and run.keyframes == 0:
-        raise SystemExit(f"nerfvo-process: {run.failure}")
+    if run.failure is not None and run.keyframes < MIN_KEYFRAMES:
+        raise SystemExit(f"nerfvo-process: {run.failure}; no dataset written (the tracking is in {run_dir})")
     return run_dir, run.failure, None if run.signum is None else exit_code(run.signum)
 
 

@@ -23,6 +23,9 @@ from nerfvo_method.dense.stage import DenseStageConfig, make_dense_stage
 from tracker.config import TrackerConfig
 
 LOGGER = logging.getLogger("nerfvo")
+MIN_KEYFRAMES = 3
+"""Fewer keyframes than this at the end of the stream is a failure (as for mapping: a static camera, or frames
+without texture)."""
 
 
 @dataclass(frozen=True)
@@ -86,6 +89,9 @@ def run_frontend(stream: FrameStream, tracker: TrackerConfig, dense: DenseStageC
         LOGGER.info("nerfvo: tracked %d frames at %.1f fps, %d keyframes%s", status.frames, status.fps, store.count,
                     "" if finished else " (stopped early)")
         failure = None if frontend.error is None else (str(frontend.error) or type(frontend.error).__name__)
+        if finished and store.count < MIN_KEYFRAMES:
+            failure = (f"{stream.root}: the tracker found {store.count} keyframes in {status.frames} frames, fewer "
+                       f"than the {MIN_KEYFRAMES} a dataset needs (a static camera, or frames without texture?)")
         return FrontendRun(store.count, finished, failure, signum)
     finally:
         stop_logging(handler)

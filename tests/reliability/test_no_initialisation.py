@@ -45,6 +45,16 @@ def test_ns_train_does_not_map_fewer_keyframes_than_it_starts_from(tiny_sequence
     assert (run / "failed.txt").read_text().startswith(f"{folder}: the tracker found")  # kept: its trajectory
 
 
+def test_nerfvo_process_writes_no_dataset_without_keyframes(tiny_sequence, tmp_path):
+    folder = _folder(tiny_sequence, tmp_path, "static")
+    out = tmp_path / "dataset"
+    result = run_command(["nerfvo-process", str(folder), str(out)], cwd=tmp_path)
+    assert result.returncode == 1 and "Traceback" not in result.stdout + result.stderr
+    line = result.stderr.strip().splitlines()[-1]
+    assert "keyframes in 20 frames, fewer than the 3 a dataset needs" in line and "no dataset written" in line
+    assert not (out / "transforms.json").exists() and (out / "nerfvo" / "trajectory_tracking.txt").is_file()
+
+
 def test_nerfvo_track_stops_waiting_for_motion_after_its_patience(tiny_sequence, tmp_path):
     folder = _folder(tiny_sequence, tmp_path, "static")
     out = tmp_path / "traj.txt"
