@@ -142,8 +142,8 @@ def solve_dense(cam_from_world, inv_depth, free_poses, free_depths, Bm, g, Em, C
 
 def _edge_system(problem: BAProblem, pair: torch.Tensor, pair_j_from_i: torch.Tensor, AdT: torch.Tensor,
                  inv_depth: torch.Tensor, huber: float):
-    """The per-edge work of a step in torch (what `bundle_adjustment_edges.cpp`'s `edge_system` does): Hjj (F*F, 6, 6)
-    and gj (F*F, 6) summed per pair p = j * F + i; per edge Ji^T W Jd, Jj^T W Jd (E, 6), Jd^T W Jd, Jd^T W r (E,);
+    """The per-edge work of a step in torch (what `bundle_adjustment_edges.cpp`'s `edge_system` does): Hjj (NP, 6, 6)
+    and gj (NP, 6) summed per pose pair (the rows of pair_j_from_i); per edge Ji^T W Jd, Jj^T W Jd (E, 6), Jd^T W Jd, Jd^T W r (E,);
     the cost sum(w r^2)."""
     r, w, Jj, Jd = _edge_terms(problem, pair_j_from_i[pair], inv_depth, huber)
     cost = (w * r * r).sum()
@@ -167,7 +167,11 @@ class SystemLayout:
 
     k: torch.Tensor
     pair: torch.Tensor
-    """(E,) j * F + i"""
+    """(E,) the edge's pose pair: its row in the pairs (pair_i, pair_j) that have edges"""
+    pair_i: torch.Tensor
+    """(NP,) frame i of each pair that has edges, in the order of j * F + i"""
+    pair_j: torch.Tensor
+    """(NP,) frame j of each pair"""
     free_poses: torch.Tensor
     free_depths: torch.Tensor
     pose_rows: torch.Tensor
@@ -185,9 +189,9 @@ class SystemLayout:
     coupling_rows: torch.Tensor
     """rows of Ep (P*D) for [ei[m_i], ej[m_j]]"""
     pair_vi: torch.Tensor
-    """(F*F,) the pose variable of each pair's frame i (-1: fixed), for the C++ `reduced_system`"""
+    """(NP,) the pose variable of each pair's frame i (-1: fixed), for the C++ `reduced_system`"""
     pair_vj: torch.Tensor
-    """(F*F,) the same for frame j"""
+    """(NP,) the same for frame j"""
 
 
 def system_layout(problem: BAProblem, F: int) -> SystemLayout:
@@ -195,8 +199,9 @@ def system_layout(problem: BAProblem, F: int) -> SystemLayout:
     i, j = problem.patch_frame[k], problem.edge_frame
     pose_var, free_poses, depth_var, free_depths = variables(problem)
     P, D = len(free_poses), len(free_depths)
-    pair_i = torch.arange(F).repeat(F)  # (F*F,): pair p = j * F + i
-    pair_j = torch.arange(F).repeat_interleave(F)
+    # Only the pairs of frames that have edges (sorted by j * F + i): a motion-only problem has F of the F * F.
+    used, pair = torch.unique(j * F + i, return_inverse=True)
+    pair_i, pair_j = used % F, torch.div(used, F, rounding_mode="floor")
     vi, vj = pose_var[pair_i], pose_var[pair_j]
     mi, mj = vi >= 0, vj >= 0
     both = mi & mj
@@ -207,7 +212,7 @@ def system_layout(problem: BAProblem, F: int) -> SystemLayout:
     evi, evj = pose_var[i], pose_var[j]
     m_i, m_j = (evi >= 0) & mk, (evj >= 0) & mk
     coupling_rows = torch.cat([(evi * D + vk)[m_i], (evj * D + vk)[m_j]])
-    return SystemLayout(k, j * F + i, free_poses, free_depths, pose_rows, mi, mj, both, grad_rows, vk, mk,
+    return SystemLayout(k, pair, pair_i, pair_j, free_poses, free_depths, pose_rows, mi, mj, both, grad_rows, vk, mk,
                         m_i, m_j, coupling_rows, vi, vj)
 
 
@@ -222,8 +227,8 @@ def gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_dept
     dtype = cam_from_world.dtype
     lay = layout if layout is not None else system_layout(problem, F)
     k, pair = lay.k, lay.pair
-    pair_j_from_i = pair_transforms(cam_from_world)  # [j * F + i]
-    AdT = adjoint(pair_j_from_i).transpose(1, 2)  # (F*F, 6, 6)
+    pair_j_from_i = cam_from_world[lay.pair_j] @ inverse(cam_from_world[lay.pair_i])  # (NP, 4, 4)
+    AdT = adjoint(pair_j_from_i).transpose(1, 2)  # (NP, 6, 6)
     kernels = load_kernels() if use_kernels else None
     P, D = len(lay.free_poses), len(lay.free_depths)
     if kernels is not None:  # the whole system in one C++ pass

@@ -8,7 +8,7 @@
 //   inv_depth [E]     the patch's inverse depth d
 //   target    [E, 2]  where the correspondence operator puts it in frame j
 //   weight    [E, 2]  the operator's confidence
-//   pair      [E]     int64: the edge's pose pair p = j * F + i
+//   pair      [E]     int64: the edge's pose pair, its row in j_from_i and adT
 //   j_from_i  [NP, 4, 4]  per pair
 //   adT       [NP, 6, 6]  per pair: Ad(j_from_i)^T
 //   intrinsics [4]    fx fy cx cy
