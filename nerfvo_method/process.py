@@ -107,6 +107,7 @@ def _track_only(args: ProcessArgs, console) -> tuple[Path, Optional[str], Option
     from dataparsers.stream import DataError
     from nerfvo_method.frontend.standalone import MIN_KEYFRAMES, run_frontend
     from nerfvo_method.resume import unfinished_tracking
+    from nerfvo_method.scene_transform import SCENE_TRANSFORM, SceneTransform
     from tracker.signals import exit_code
 
     run_dir = Path(args.output_dir) / RUN_FOLDER
@@ -119,6 +120,9 @@ def _track_only(args: ProcessArgs, console) -> tuple[Path, Optional[str], Option
         run = run_frontend(stream, args.tracker, args.dense, run_dir, console)
     except DataError as err:
         raise SystemExit(f"nerfvo-process: {err}") from None
+    if run.world_from_cam is not None:  # finished: a later --refine N replays this tracking (the dataparser's replay)
+        SceneTransform.from_cameras(run.world_from_cam, scene_extent=run.median_patch_depth).save(
+            run_dir / SCENE_TRANSFORM)
     if run.signum is not None:
         console.print("nerfvo-process: stopped; writing the dataset from what was tracked so far")
     if run.failure is not None and run.keyframes < MIN_KEYFRAMES:

@@ -4,8 +4,6 @@ without importing nerfstudio, whose import costs several seconds: what `nerfvo-p
 
     RUN/keyframes/, keyframes.txt, keyframes_index.txt   each keyframe, its prior and pose (`KeyframeWriter`)
     RUN/trajectory_tracking.txt, runtime_tracking.json   every frame's pose, the tracking figures (the relay)
-    RUN/scene_transform.json                             once the stream is finished: a later `ns-train nerfvo` or
-                                                         `nerfvo-process --refine N` on RUN replays these keyframes
     RUN/nerfvo.log
 """
 
@@ -15,6 +13,8 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
+
+import numpy as np
 
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
@@ -39,6 +39,10 @@ class FrontendRun:
     """What stopped it early (names the frame or file), or None."""
     signum: Optional[int] = None
     """The stop signal (SIGINT, SIGTERM, SIGHUP) that ended it early, or None."""
+    world_from_cam: Optional[np.ndarray] = None
+    """(K, 4, 4) the keyframes' final poses (OpenCV axes), where it finished with keyframes."""
+    median_patch_depth: float = 1.0
+    """The keyframes' median patch depth (the scene's extent, for the scene transform)."""
 
 
 def run_frontend(stream: FrameStream, tracker: TrackerConfig, dense: DenseStageConfig, run_dir: Path,
@@ -59,7 +63,6 @@ def run_frontend(stream: FrameStream, tracker: TrackerConfig, dense: DenseStageC
     started = start_tracker_process(stream, tracker, run_dir, None)
     from nerfvo_method.frontend.keyframe_store import KeyframeStore
     from nerfvo_method.frontend.relay import Frontend, median_patch_depth
-    from nerfvo_method.scene_transform import SCENE_TRANSFORM, SceneTransform
     from tracker.signals import stop_signals_as_request
 
     store = KeyframeStore(len(stream), stream.intrinsics.height, stream.intrinsics.width)
@@ -81,10 +84,10 @@ def run_frontend(stream: FrameStream, tracker: TrackerConfig, dense: DenseStageC
                 frontend.stop()
             frontend.join(30)
         finished = frontend.done.is_set() and frontend.error is None and signum is None
+        poses, extent = None, 1.0
         if finished and store.count:
             poses, _, _ = store.poses()
-            SceneTransform.from_cameras(poses, scene_extent=median_patch_depth(store.keyframes)).save(
-                run_dir / SCENE_TRANSFORM)
+            extent = median_patch_depth(store.keyframes)
         status = frontend.status()
         LOGGER.info("nerfvo: tracked %d frames at %.1f fps, %d keyframes%s", status.frames, status.fps, store.count,
                     "" if finished else " (stopped early)")
@@ -92,6 +95,6 @@ def run_frontend(stream: FrameStream, tracker: TrackerConfig, dense: DenseStageC
         if finished and store.count < MIN_KEYFRAMES:
             failure = (f"{stream.root}: the tracker found {store.count} keyframes in {status.frames} frames, fewer "
                        f"than the {MIN_KEYFRAMES} a dataset needs (a static camera, or frames without texture?)")
-        return FrontendRun(store.count, finished, failure, signum)
+        return FrontendRun(store.count, finished, failure, signum, poses, extent)
     finally:
         stop_logging(handler)
