@@ -137,15 +137,14 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
 
     def _start_frontend(self) -> None:
         from nerfvo_method.frontend.relay import Frontend, median_patch_depth
+        from nerfvo_method.frontend.tracking_process import check_length
 
         parser = self.dataparser.config
         meta = self.train_dataparser_outputs.metadata
         stream = meta["frame_stream"]
         run_dir = Path(parser.run_dir) if parser.run_dir is not None else Path(".")
         run_dir.mkdir(parents=True, exist_ok=True)
-        if len(stream) < self.config.tracker.init_frames:
-            raise DataError(f"{stream.root}: {len(stream)} frames, fewer than the tracker needs "
-                            f"({self.config.tracker.init_frames})")
+        check_length(stream, self.config.tracker)
         self.frontend = Frontend(stream, self.config.tracker, self.make_dense_stage(stream), self.store,
                                  run_dir, fps=self.config.fps)
         self.frontend.start()

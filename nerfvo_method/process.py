@@ -19,7 +19,6 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
 
 import tyro
 
@@ -92,8 +91,8 @@ def process(args: ProcessArgs, console) -> Path:
 
     parse_frames(args.frames)  # a wrong --frames fails before tracking, not after
     started = time.perf_counter()
-    run_dir, failure, stopped = (_track_only if args.refine == 0 else _track_and_refine)(args, console)
-    path = _write(args, run_dir, started, console)
+    run_dir, failure, stopped, stream = (_track_only if args.refine == 0 else _track_and_refine)(args, console)
+    path = _write(args, run_dir, started, console, stream)
     if failure is not None:
         raise SystemExit(f"nerfvo-process: {failure}; the dataset holds what was tracked before it")
     if stopped is not None:
@@ -101,9 +100,10 @@ def process(args: ProcessArgs, console) -> Path:
     return path
 
 
-def _track_only(args: ProcessArgs, console) -> tuple[Path, Optional[str], Optional[int]]:
+def _track_only(args: ProcessArgs, console):
     """--refine 0: the front end alone (`frontend.standalone`), without nerfstudio. A finished tracking already in
-    OUT/nerfvo is reused. Returns (run folder, why tracking stopped early or None, the stop signal's exit status)."""
+    OUT/nerfvo is reused. Returns (run folder, why tracking stopped early or None, the stop signal's exit status,
+    the frame stream where it was opened or None)."""
     from dataparsers.stream import DataError
     from nerfvo_method.frontend.standalone import MIN_KEYFRAMES, run_frontend
     from nerfvo_method.resume import unfinished_tracking
@@ -114,7 +114,7 @@ def _track_only(args: ProcessArgs, console) -> tuple[Path, Optional[str], Option
     if unfinished_tracking(run_dir) is None:
         console.print(f"nerfvo-process: {run_dir} holds a finished tracking; the dataset is written from it "
                       "(remove that folder to track again)")
-        return run_dir, None, None
+        return run_dir, None, None, None
     try:
         stream = args.selection.open_stream(args.data)
         run = run_frontend(stream, args.tracker, args.dense, run_dir, console)
@@ -127,10 +127,10 @@ def _track_only(args: ProcessArgs, console) -> tuple[Path, Optional[str], Option
         console.print("nerfvo-process: stopped; writing the dataset from what was tracked so far")
     if run.failure is not None and run.keyframes < MIN_KEYFRAMES:
         raise SystemExit(f"nerfvo-process: {run.failure}; no dataset written (the tracking is in {run_dir})")
-    return run_dir, run.failure, None if run.signum is None else exit_code(run.signum)
+    return run_dir, run.failure, None if run.signum is None else exit_code(run.signum), stream
 
 
-def _track_and_refine(args: ProcessArgs, console) -> tuple[Path, Optional[str], Optional[int]]:
+def _track_and_refine(args: ProcessArgs, console):
     """--refine N: the whole `ns-train nerfvo` run, N mapping iterations. Returns as `_track_only`."""
     config = run_config(args)
     run_dir = config.get_base_dir()
@@ -143,12 +143,14 @@ def _track_and_refine(args: ProcessArgs, console) -> tuple[Path, Optional[str], 
         if not (isinstance(stop.code, int) and stop.code > 128 and (run_dir / "keyframes.txt").is_file()):
             raise
         console.print("nerfvo-process: stopped; writing the dataset from what was tracked and refined so far")
-        return run_dir, None, stop.code
-    return run_dir, None, None
+        return run_dir, None, stop.code, None
+    return run_dir, None, None, None
 
 
-def _write(args: ProcessArgs, run_dir: Path, started: float, console) -> Path:
-    """Writes the dataset from the run in `run_dir` and says what was written."""
+def _write(args: ProcessArgs, run_dir: Path, started: float, console, stream=None) -> Path:
+    """Writes the dataset from the run in `run_dir` and says what was written; `stream`: the frames, where they are
+    open already (else opened here when frames other than the keyframes are written)."""
+    from dataparsers.stream import DataError
     from nerfvo_method.dataset_export import export_dataset
     from tracker.trajectory_io import read_lost_timestamps
 
@@ -156,8 +158,14 @@ def _write(args: ProcessArgs, run_dir: Path, started: float, console) -> Path:
     runtime_path = run_dir / "runtime_tracking.json"
     runtime = json.loads(runtime_path.read_text()) if runtime_path.is_file() else {}
     lost = read_lost_timestamps(run_dir / "trajectory_tracking.txt")
+    if stream is None and args.frames != "keyframes":
+        try:
+            stream = args.selection.open_stream(args.data)
+        except DataError as err:
+            raise SystemExit(f"nerfvo-process: the frames cannot be read again for --frames {args.frames}: {err}") \
+                from None
     path = export_dataset(run_dir, args.output_dir, "refined" if args.refine > 0 else "tracking", args.frames,
-                          stream=args.selection.open_stream(args.data) if args.frames != "keyframes" else None)
+                          stream=stream)
     written = len(json.loads(path.read_text())["frames"])
     console.print(
         f"nerfvo-process: {written} frames written to {path} ({runtime.get('tracking_frames', '?')} tracked at "

@@ -143,7 +143,8 @@ def solve_dense(cam_from_world, inv_depth, free_poses, free_depths, Bm, g, Em, C
 def _edge_system(problem: BAProblem, pair: torch.Tensor, pair_j_from_i: torch.Tensor, AdT: torch.Tensor,
                  inv_depth: torch.Tensor, huber: float):
     """The per-edge work of a step in torch (what `bundle_adjustment_edges.cpp`'s `edge_system` does): Hjj (NP, 6, 6)
-    and gj (NP, 6) summed per pose pair (the rows of pair_j_from_i); per edge Ji^T W Jd, Jj^T W Jd (E, 6), Jd^T W Jd, Jd^T W r (E,);
+    and gj (NP, 6) summed per pose pair (the rows of pair_j_from_i); per edge Ji^T W Jd, Jj^T W Jd (E, 6),
+    Jd^T W Jd, Jd^T W r (E,);
     the cost sum(w r^2)."""
     r, w, Jj, Jd = _edge_terms(problem, pair_j_from_i[pair], inv_depth, huber)
     cost = (w * r * r).sum()

@@ -19,7 +19,7 @@ import threading
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
 import numpy as np
 
@@ -31,6 +31,9 @@ from tracker.events import KeyframeEvent, TrackingLost
 from tracker.keyframe import Keyframe
 from tracker.trajectory import Trajectory
 from tracker.trajectory_io import write_tum
+
+if TYPE_CHECKING:
+    from nerfvo_method.frontend.tracking_process import TrackerProcess
 
 LOGGER = logging.getLogger("nerfvo.frontend")
 _END = object()
@@ -54,7 +57,8 @@ class Frontend:
     """Owns the tracker's process and the two threads; the store stays the datamanager's."""
 
     def __init__(self, stream, tracker_config: TrackerConfig, stage: DenseStage, store: KeyframeStore,
-                 run_dir: Path, fps: Optional[float] = None, queue_size: int = 8, started=None):
+                 run_dir: Path, fps: Optional[float] = None, queue_size: int = 8,
+                 started: Optional["TrackerProcess"] = None):
         """`started`: the tracker's process, already started on `stream` (`start_tracker_process`); None: `start()`
         starts it."""
         self.stream, self.tracker_config, self.stage, self.store = stream, tracker_config, stage, store

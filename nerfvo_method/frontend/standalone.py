@@ -18,7 +18,7 @@ import numpy as np
 
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-from dataparsers.stream import DataError, FrameStream
+from dataparsers.stream import FrameStream
 from nerfvo_method.dense.stage import DenseStageConfig, make_dense_stage
 from tracker.config import TrackerConfig
 
@@ -50,10 +50,9 @@ def run_frontend(stream: FrameStream, tracker: TrackerConfig, dense: DenseStageC
     """Tracks `stream` and computes its keyframes' priors into `run_dir`, with a progress bar on `console`. A tracking
     failure or a stop signal ends it early; what was computed stays in `run_dir` and the result says why."""
     from nerfvo_method.frontend.run_log import log_to_run_dir, stop_logging
-    from nerfvo_method.frontend.tracking_process import start_tracker_process
+    from nerfvo_method.frontend.tracking_process import check_length, start_tracker_process
 
-    if len(stream) < tracker.init_frames:
-        raise DataError(f"{stream.root}: {len(stream)} frames, fewer than the tracker needs ({tracker.init_frames})")
+    check_length(stream, tracker)
     stage = make_dense_stage(dense, stream, fixed_poses=False)
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)

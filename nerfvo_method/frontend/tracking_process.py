@@ -56,6 +56,14 @@ class TrackerProcess:
     """The event that asks it to stop after the frame in hand."""
 
 
+def check_length(stream, config: TrackerConfig) -> None:
+    """A `DataError` where `stream` has fewer frames than the tracker initialises from."""
+    from dataparsers.stream import DataError
+
+    if len(stream) < config.init_frames:
+        raise DataError(f"{stream.root}: {len(stream)} frames, fewer than the tracker needs ({config.init_frames})")
+
+
 def start_tracker_process(stream, config: TrackerConfig, run_dir: Path, fps: Optional[float]) -> TrackerProcess:
     """Spawns `run_tracker` on `stream` (a `FrameStream`; its open handles stay here). It imports only the standard
     library, so a caller may start the tracker before its own heavier imports and overlap the two start-ups."""
