@@ -8,7 +8,8 @@ trainer's interpreter lock), reading frames as fast as it can (or at a sensor ra
 events on and keeps `trajectory_tracking.txt` in the run directory up to date; the dense thread computes each
 keyframe's prior, inserts it in the `KeyframeStore`, writes it to the run directory and passes the window's pose
 updates on. A thread that fails records its error, closes the store (so a waiting trainer wakes up and raises it)
-and stops the rest."""
+and stops the rest; where the tracker stopped at bad input, the dense thread first gives the keyframes it was sent
+their priors and writes them."""
 
 from __future__ import annotations
 
@@ -37,6 +38,14 @@ if TYPE_CHECKING:
 
 LOGGER = logging.getLogger("nerfvo.frontend")
 _END = object()
+
+
+@dataclass(frozen=True)
+class _Failed:
+    """The relay's last item after the tracker reported a failure: the dense thread finishes the keyframes it holds,
+    then raises `error`."""
+
+    error: BaseException
 
 
 class FrontendError(RuntimeError):
@@ -149,6 +158,7 @@ class Frontend:
         started = self._started or start_tracker_process(self.stream, self.tracker_config, self.run_dir, self.fps)
         process, messages, stop = started.process, started.messages, started.stop
         self._process = process
+        failure: Optional[FrontendError] = None
         try:
             while True:
                 if self._stop.is_set():
@@ -164,7 +174,8 @@ class Frontend:
                     if item.final:
                         break
                 elif isinstance(item, TrackingFailed):
-                    raise FrontendError(item.message)
+                    failure = FrontendError(item.message)
+                    break
                 else:
                     self._put(item)
         finally:
@@ -173,7 +184,7 @@ class Frontend:
             if process.is_alive():
                 process.terminate()
         self.tracking_done.set()
-        self._put(_END)
+        self._put(_END if failure is None else _Failed(failure))
 
     def _take(self, snapshot) -> None:
         trajectory = snapshot.trajectory
@@ -200,7 +211,7 @@ class Frontend:
                 if self._stop.is_set():
                     return
                 continue
-            final = item is _END
+            final = item is _END or isinstance(item, _Failed)
             if isinstance(item, KeyframeEvent):
                 self.stage.add(item)
                 if self.store.update_window(item.window_frame_indices, item.window_world_from_cam):
@@ -215,9 +226,13 @@ class Frontend:
             for k in self.stage.upgrades(final=final):
                 self._upgrade(k)
             if final:
-                self.store.finish()
+                failed = isinstance(item, _Failed)
+                if not failed:
+                    self.store.finish()
                 self._rewrite(list(self._rescaled))
                 self._write_poses()
+                if failed:
+                    raise item.error  # (`_guard` records it and fails the store)
                 self.done.set()
                 return
 

@@ -158,9 +158,22 @@ def _track(stream, config: TrackerConfig, run_dir: Path, fps: Optional[float], o
     except BaseException as err:  # noqa: BLE001 - everything reaches the parent as a message
         if tracker.timestamps:
             try:
-                snapshot(save=True)  # keep what was tracked
+                _keep_what_was_tracked(tracker, put, snapshot, finish=isinstance(err, DataError))
             except ParentGone:
                 raise
             except Exception:  # noqa: BLE001 - the failure itself is what must be reported
                 pass
         put(TrackingFailed(str(err) or type(err).__name__))
+
+
+def _keep_what_was_tracked(tracker, put, snapshot, finish: bool) -> None:
+    """Before a failure is reported: the trajectory so far, saved. `finish` (bad input, not a fault of the tracker):
+    the window is optimised and its keyframes sent first, as at the end of a stream, so that they get their priors
+    too."""
+    if finish and tracker.initialized:
+        trajectory, last = tracker.terminate()
+        for event in last:
+            put(event)
+        snapshot(save=True, trajectory=trajectory)
+    else:
+        snapshot(save=True)

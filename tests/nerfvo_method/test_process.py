@@ -147,3 +147,28 @@ def test_a_stopped_tracking_still_writes_its_dataset(tiny_sequence, tmp_path):
     assert "Traceback" not in stdout + stderr
     frames = json.loads((out / "transforms.json").read_text())["frames"]
     assert 50 <= len(frames) < 3000 and all((out / f["file_path"]).is_file() for f in frames)
+
+
+def test_a_bad_frame_ends_tracking_and_every_keyframe_before_it_is_written(tiny_sequence, tmp_path):
+    """A truncated frame mid-sequence: one line naming it, and the dataset holds every keyframe the tracker made
+    before it, each with its prior (the dense stage finishes them before the failure is reported)."""
+    from nerfvo_method.frontend.keyframe_files import read_pose_table
+
+    data = long_folder(tiny_sequence, tmp_path / "long", 60)
+    bad = data / "00040.jpg"
+    content = bad.read_bytes()
+    bad.unlink()  # (a hard link into the shared sequence)
+    bad.write_bytes(content[:400])
+    out = tmp_path / "dataset"
+    result = run_command(["nerfvo-process", str(data), str(out), "--frames", "keyframes"], cwd=tmp_path,
+                         env_extra={"COLUMNS": "400"})
+    output = result.stdout + result.stderr
+    assert result.returncode == 1 and "Traceback" not in output, output[-3000:]
+    assert f"{bad}: a truncated JPEG" in output
+    run = out / "nerfvo"
+    made = json.loads((run / "runtime_tracking.json").read_text())
+    assert made["tracking_frames"] == 40 and made["finished"] is False
+    frames, _, _ = read_pose_table(run / "keyframes.txt")
+    assert len(frames) == made["keyframes"] >= 3  # the window's keyframes too, not only those already settled
+    written = json.loads((out / "transforms.json").read_text())["frames"]
+    assert len(written) == len(frames) and all((out / f["depth_file_path"]).is_file() for f in written)
