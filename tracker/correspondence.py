@@ -86,6 +86,9 @@ class KLTOperator:
     OpenCV call builds its pyramids anew, so 0 is about a quarter faster)."""
     guided_levels: Optional[int] = None
     """Pyramid levels above the base image for the forward tracks of a `guided` call (None: `levels`)."""
+    smooth_sigma: float = 1.0
+    """> 0: Lucas-Kanade and patch selection see each grey frame blurred by a Gaussian of this many pixels; the
+    brightness fit's window statistics are taken before it (docs/decisions.md)."""
     highpass_sigma: float = 0.0
     """> 0: Lucas-Kanade and patch selection see `high_pass(grey, sigma)` instead of the grey image (see there)."""
     brightness: bool = True
@@ -102,6 +105,8 @@ class KLTOperator:
         if self.highpass_sigma > 0:
             grey = high_pass(grey, self.highpass_sigma)
         statistics = window_statistics(grey, self.brightness_window) if self.brightness else None
+        if self.smooth_sigma > 0:
+            grey = cv2.GaussianBlur(grey, (0, 0), self.smooth_sigma)
         return FrameImage(grey=grey, statistics=statistics)
 
     def _at_target_exposure(self, sources: Sequence[FrameImage], targets: Sequence[FrameImage], uv: np.ndarray,

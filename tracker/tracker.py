@@ -51,7 +51,7 @@ class Tracker(EdgeMeasurement, WindowOptimisation, SlidingWindow):
         self.operator = operator or KLTOperator(
             config.klt_window, config.klt_levels, config.forward_backward_px,
             backward_levels=config.klt_backward_levels, guided_levels=config.klt_guided_levels,
-            highpass_sigma=config.klt_highpass_sigma,
+            smooth_sigma=config.klt_smooth_sigma, highpass_sigma=config.klt_highpass_sigma,
             brightness=config.klt_brightness)
         self.rng = np.random.default_rng(config.seed)
         B, M = config.removal_window + 1, config.patches_per_frame
