@@ -65,8 +65,9 @@ def test_lucas_kanade_at_one_exposure_holds_the_match_and_its_confidence():
     rng = np.random.default_rng(2)
     uv = np.stack([rng.uniform(40, 280, 60), rng.uniform(40, 200, 60)], 1)
     a, b = _low_contrast_pair((2.0, -1.5), 1.25, 5.0)
-    fitted, weight_fitted = _track(KLTOperator(), a, b, uv)
-    plain, weight_plain = _track(KLTOperator(brightness=False), a, b, uv)
+    # the fit alone: the default 1 px blur rounds this 40-level texture to whole grey levels once more
+    fitted, weight_fitted = _track(KLTOperator(smooth_sigma=0.0), a, b, uv)
+    plain, weight_plain = _track(KLTOperator(brightness=False, smooth_sigma=0.0), a, b, uv)
     tracked = weight_fitted > 0
     assert tracked.mean() > 0.9
     np.testing.assert_allclose(fitted[tracked], uv[tracked] + [2.0, -1.5], atol=0.1)
