@@ -14,6 +14,7 @@ nerfstudio method trains from nerfvo's poses (`ns-train nerfacto --data OUT`).
 from __future__ import annotations
 
 import json
+import logging
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -28,6 +29,7 @@ from nerfvo_method.conventions import opencv_to_nerfstudio
 from nerfvo_method.frontend.keyframe_files import read_keyframes, read_pose_table
 from tracker.trajectory_io import read_lost_timestamps, read_tum
 
+LOGGER = logging.getLogger("nerfvo")
 DEPTH_SCALE = 1000.0
 """uint16 depth value per unit of the tracker's scale (nerfstudio's default depth_unit_scale_factor is 1e-3)."""
 WRITES_IN_FLIGHT = 8
@@ -194,7 +196,25 @@ def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[Datas
         transforms["ply_file_path"] = "sparse_pc.ply"
     path = out / "transforms.json"
     path.write_text(json.dumps(transforms, indent=2) + "\n")
+    _remove_stale_frames(out, written, with_cloud=bool(keyframes))
     return path
+
+
+def _remove_stale_frames(out: Path, written: list[dict], with_cloud: bool) -> None:
+    """Removes what an earlier export into `out` left that transforms.json no longer lists: frame images and depths
+    of this module's naming (frame_NNNNNN.png) in its folders, and a point cloud where none was written."""
+    images = {Path(e["file_path"]).name for e in written}
+    depths = {Path(e["depth_file_path"]).name for e in written if "depth_file_path" in e}
+    folders = [("images", images), *((f"images_{f}", images) for f in DOWNSCALES), ("depth", depths),
+               *((f"depths_{f}", depths) for f in DOWNSCALES)]
+    stale = [p for folder, keep in folders if (out / folder).is_dir()
+             for p in (out / folder).glob("frame_[0-9][0-9][0-9][0-9][0-9][0-9].png") if p.name not in keep]
+    if not with_cloud and (out / "sparse_pc.ply").is_file():
+        stale.append(out / "sparse_pc.ply")
+    for p in stale:
+        p.unlink()
+    if stale:
+        LOGGER.info("removed %d files of an earlier export from %s", len(stale), out)
 
 
 def export_dataset(run_dir: Path, out: Path, poses: str = "refined", frames: str = "keyframes",

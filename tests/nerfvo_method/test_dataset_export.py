@@ -1,0 +1,33 @@
+"""`write_dataset`: a nerfstudio dataset from frames; an export into a folder that holds an earlier one."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from nerfvo_method.dataset_export import DatasetFrame, write_dataset
+
+
+def _frames(positions, with_depth):
+    rng = np.random.default_rng(0)
+    return [DatasetFrame(p, 0.1 * p, np.eye(4), rng.integers(0, 255, (16, 24, 3), dtype=np.uint8),
+                         np.full((16, 24), 2.0) if with_depth else None) for p in positions]
+
+
+def test_a_second_export_leaves_only_what_its_transforms_list(tmp_path):
+    """Frames 0-5 with depth, then frames 0, 2, 4 without: the images and depths of the first that the second does
+    not list are removed, a file of the user's own is kept."""
+    out = tmp_path / "dataset"
+    write_dataset(out, [20.0, 20.0, 12.0, 8.0], _frames(range(6), True), keyframes=[])
+    assert len(list((out / "depth").glob("*.png"))) == 6 == len(list((out / "images_4").glob("*.png")))
+    (out / "images" / "notes.png").write_bytes(b"the user's")
+    write_dataset(out, [20.0, 20.0, 12.0, 8.0], _frames([0, 2, 4], False), keyframes=[])
+    listed = {f["file_path"] for f in json.loads((out / "transforms.json").read_text())["frames"]}
+    assert listed == {f"images/frame_{p:06d}.png" for p in (0, 2, 4)}
+    for folder in ("images", "images_2", "images_4"):
+        names = sorted(p.name for p in (out / folder).glob("frame_*.png"))
+        assert names == [f"frame_{p:06d}.png" for p in (0, 2, 4)], folder
+    for folder in ("depth", "depths_2", "depths_4"):
+        assert not list((out / folder).glob("frame_*.png")), folder
+    assert (out / "images" / "notes.png").read_bytes() == b"the user's"
