@@ -36,6 +36,12 @@ WRITES_IN_FLIGHT = 8
 """Frames read and not yet written, at most, while the dataset is written."""
 DOWNSCALES = (2, 4)
 """The downscaled image copies written beside images/ (images_2/, images_4/), as ns-process-data writes them."""
+IMAGE_FOLDERS = ("images", *(f"images_{f}" for f in DOWNSCALES))
+"""The image folders at factors 1, *DOWNSCALES (nerfstudio reads images_F/ for --downscale-factor F)."""
+DEPTH_FOLDERS = ("depth", *(f"depths_{f}" for f in DOWNSCALES))
+"""The depth folders at the same factors (depths_F/: nerfstudio's name for the downscaled depth)."""
+FRAME_FILES = "frame_[0-9][0-9][0-9][0-9][0-9][0-9].png"
+"""The glob of the frame files `_write_frame` names (frame_NNNNNN.png, NNNNNN the stream position)."""
 
 
 @dataclass(frozen=True)
@@ -133,22 +139,22 @@ def _write_frame(out: Path, frame: DatasetFrame) -> dict:
     name = f"frame_{frame.position:06d}.png"
     bgr = cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR)
     size = bgr.shape[1], bgr.shape[0]
-    cv2.imwrite(str(out / "images" / name), bgr)
-    for factor in DOWNSCALES:
-        # nerfstudio reads images_F/ for --downscale-factor F and scales the intrinsics by 1 / F.
+    cv2.imwrite(str(out / IMAGE_FOLDERS[0] / name), bgr)
+    for factor, folder in zip(DOWNSCALES, IMAGE_FOLDERS[1:]):
+        # nerfstudio scales the intrinsics by 1 / F for images_F/.
         small = cv2.resize(bgr, (size[0] // factor, size[1] // factor), interpolation=cv2.INTER_AREA)
-        cv2.imwrite(str(out / f"images_{factor}" / name), small)
-    entry = {"file_path": f"images/{name}", "transform_matrix": opencv_to_nerfstudio(frame.world_from_cam).tolist(),
+        cv2.imwrite(str(out / folder / name), small)
+    entry = {"file_path": f"{IMAGE_FOLDERS[0]}/{name}",
+             "transform_matrix": opencv_to_nerfstudio(frame.world_from_cam).tolist(),
              "timestamp": frame.timestamp, "size": size}
     if frame.depth is not None:
         depth = np.nan_to_num(frame.depth, nan=0.0, posinf=0.0, neginf=0.0)
         depth = np.clip(depth * DEPTH_SCALE + 0.5, 0, 65535).astype(np.uint16)
-        for factor in (1, *DOWNSCALES):  # depth/, then depths_F/ (nerfstudio's name for the downscaled depth)
-            folder = out / ("depth" if factor == 1 else f"depths_{factor}")
-            folder.mkdir(exist_ok=True)
+        for factor, folder in zip((1, *DOWNSCALES), DEPTH_FOLDERS):
+            (out / folder).mkdir(exist_ok=True)
             small = depth[::factor, ::factor][: size[1] // factor, : size[0] // factor]
-            cv2.imwrite(str(folder / name), small)
-        entry["depth_file_path"] = f"depth/{name}"
+            cv2.imwrite(str(out / folder / name), small)
+        entry["depth_file_path"] = f"{DEPTH_FOLDERS[0]}/{name}"
     return entry
 
 
@@ -160,7 +166,7 @@ def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[Datas
 
     out = Path(out)
     fx, fy, cx, cy = (float(v) for v in intrinsics[:4])
-    for folder in ("images", *(f"images_{f}" for f in DOWNSCALES)):
+    for folder in IMAGE_FOLDERS:
         (out / folder).mkdir(parents=True, exist_ok=True)
     written: list[dict] = []
     # The frames are read here, in order, and written by two threads (OpenCV's encoders release the interpreter),
@@ -202,13 +208,12 @@ def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[Datas
 
 def _remove_stale_frames(out: Path, written: list[dict], with_cloud: bool) -> None:
     """Removes what an earlier export into `out` left that transforms.json no longer lists: frame images and depths
-    of this module's naming (frame_NNNNNN.png) in its folders, and a point cloud where none was written."""
+    of this module's naming (`FRAME_FILES`) in its folders, and a point cloud where none was written."""
     images = {Path(e["file_path"]).name for e in written}
     depths = {Path(e["depth_file_path"]).name for e in written if "depth_file_path" in e}
-    folders = [("images", images), *((f"images_{f}", images) for f in DOWNSCALES), ("depth", depths),
-               *((f"depths_{f}", depths) for f in DOWNSCALES)]
+    folders = [*((f, images) for f in IMAGE_FOLDERS), *((f, depths) for f in DEPTH_FOLDERS)]
     stale = [p for folder, keep in folders if (out / folder).is_dir()
-             for p in (out / folder).glob("frame_[0-9][0-9][0-9][0-9][0-9][0-9].png") if p.name not in keep]
+             for p in (out / folder).glob(FRAME_FILES) if p.name not in keep]
     if not with_cloud and (out / "sparse_pc.ply").is_file():
         stale.append(out / "sparse_pc.ply")
     for p in stale:

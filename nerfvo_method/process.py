@@ -19,12 +19,16 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Optional
 
 import tyro
 
 from dataparsers.selection import FrameSelection
 from tracker.config import TrackerConfig
 from nerfvo_method.dense.stage import DenseStageConfig
+
+if TYPE_CHECKING:
+    from dataparsers.stream import FrameStream
 
 RUN_FOLDER = "nerfvo"
 """The nerfvo run's folder inside OUT (config.yml, keyframes, trajectories: ns-viewer and nerfvo-eval read it)."""
@@ -100,7 +104,7 @@ def process(args: ProcessArgs, console) -> Path:
     return path
 
 
-def _track_only(args: ProcessArgs, console):
+def _track_only(args: ProcessArgs, console) -> tuple[Path, Optional[str], Optional[int], Optional[FrameStream]]:
     """--refine 0: the front end alone (`frontend.standalone`), without nerfstudio. A finished tracking already in
     OUT/nerfvo is reused. Returns (run folder, why tracking stopped early or None, the stop signal's exit status,
     the frame stream where it was opened or None)."""
@@ -130,7 +134,7 @@ def _track_only(args: ProcessArgs, console):
     return run_dir, run.failure, None if run.signum is None else exit_code(run.signum), stream
 
 
-def _track_and_refine(args: ProcessArgs, console):
+def _track_and_refine(args: ProcessArgs, console) -> tuple[Path, Optional[str], Optional[int], None]:
     """--refine N: the whole `ns-train nerfvo` run, N mapping iterations. Returns as `_track_only`."""
     config = run_config(args)
     run_dir = config.get_base_dir()

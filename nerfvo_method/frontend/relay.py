@@ -211,7 +211,8 @@ class Frontend:
                 if self._stop.is_set():
                     return
                 continue
-            final = item is _END or isinstance(item, _Failed)
+            failed = isinstance(item, _Failed)
+            final = failed or item is _END
             if isinstance(item, KeyframeEvent):
                 self.stage.add(item)
                 if self.store.update_window(item.window_frame_indices, item.window_world_from_cam):
@@ -226,7 +227,6 @@ class Frontend:
             for k in self.stage.upgrades(final=final):
                 self._upgrade(k)
             if final:
-                failed = isinstance(item, _Failed)
                 if not failed:
                     self.store.finish()
                 self._rewrite(list(self._rescaled))

@@ -123,7 +123,6 @@ def test_a_guided_call_tracks_forward_at_the_guided_levels(monkeypatch):
         assert (weight > 0.3).all()
 
 
-
 def test_lucas_kanade_sees_the_blurred_frame_and_the_brightness_fit_the_frame_before_it():
     """`smooth_sigma`: the grey image that Lucas-Kanade and patch selection see is blurred by that Gaussian; the
     window statistics of the brightness fit are those of the unblurred frame; 0 leaves the grey frame as it is."""
@@ -134,7 +133,8 @@ def test_lucas_kanade_sees_the_blurred_frame_and_the_brightness_fit_the_frame_be
     grey = cv2.cvtColor(a, cv2.COLOR_RGB2GRAY)
     plain, smoothed = KLTOperator(smooth_sigma=0.0).prepare(a), KLTOperator(smooth_sigma=1.0).prepare(a)
     assert np.array_equal(plain.grey, grey)
-    assert np.array_equal(smoothed.grey, cv2.GaussianBlur(grey, (0, 0), 1.0)) and not np.array_equal(smoothed.grey, grey)
+    assert np.array_equal(smoothed.grey, cv2.GaussianBlur(grey, (0, 0), 1.0))
+    assert not np.array_equal(smoothed.grey, grey)
     assert np.array_equal(smoothed.statistics, plain.statistics)
     tracker = Tracker(TrackerConfig(klt_smooth_sigma=0.7), np.array([200.0, 200.0, 160.0, 120.0]))
     assert tracker.operator.smooth_sigma == 0.7 and TrackerConfig().klt_smooth_sigma == 1.0
