@@ -64,8 +64,8 @@ def _row_median(x: np.ndarray, keep: np.ndarray) -> np.ndarray:
     ordered = np.sort(np.where(keep, x, np.inf), axis=1)
     low = np.maximum((count - 1) // 2, 0)
     high = np.maximum(count // 2, 0)
-    pick = lambda i: np.take_along_axis(ordered, i[:, None], 1)[:, 0]  # noqa: E731
-    return np.where(count > 0, 0.5 * (pick(low) + pick(high)), 0.0)
+    rows = np.arange(len(x))
+    return np.where(count > 0, 0.5 * (ordered[rows, low] + ordered[rows, high]), 0.0)
 
 
 def fit_brightness(source: np.ndarray, target: np.ndarray, max_gain_change: float = 1.0, iterations: int = 2

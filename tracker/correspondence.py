@@ -131,25 +131,32 @@ class KLTOperator:
             winSize=(self.window, self.window), maxLevel=self.levels if levels is None else levels, criteria=criteria,
             flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
         )
-        return out.reshape(-1, 2).astype(np.float64), status.reshape(-1).astype(bool), err.reshape(-1)
+        err = err.reshape(-1)  # NaN where OpenCV lost the point: inf, as for a point not tracked
+        err = np.where(np.isfinite(err), err, np.inf)
+        return out.reshape(-1, 2).astype(np.float64), status.reshape(-1).astype(bool), err
 
-    def _track_pair(self, source: FrameImage, target: FrameImage, uv: np.ndarray, guess: np.ndarray,
-                    levels: Optional[int] = None):
-        """One pair: (forward (M, 2), forward ok (M,), error (M,), backward (M, 2), backward ok (M,)), NaN / False /
-        inf where Lucas-Kanade was not run: not from a start over `outside_margin` px outside the target image (a
-        patch that has left the view), and the backward check not where the forward track failed (those edges get
-        no weight anyway). The per-point work is most of an OpenCV call (about 7 us a point, 0.8 ms at 96)."""
-        h, w = target.grey.shape
-        m = len(uv)
-        forward, ok, err = np.full((m, 2), np.nan), np.zeros(m, bool), np.full(m, np.inf)
-        track = np.flatnonzero(_within(guess, w, h, self.outside_margin))
-        if len(track):
-            forward[track], ok[track], err[track] = self._lk(source, target, uv[track], guess[track], levels)
-        forward_good = ok & _within(forward, w, h) & np.isfinite(forward).all(1)
-        backward, ok_back = np.full((m, 2), np.nan), np.zeros(m, bool)
-        check = np.flatnonzero(forward_good)
-        if len(check):
-            backward[check], ok_back[check], _ = self._lk(target, source, forward[check], uv[check], self.backward_levels)
+    def _track_pairs(self, sources: Sequence[FrameImage], targets: Sequence[FrameImage], uv: np.ndarray,
+                     guess: np.ndarray, levels: Optional[int] = None):
+        """P pairs, uv and guess (P, M, 2): (forward (P, M, 2), forward ok (P, M), error (P, M), backward (P, M, 2),
+        backward ok (P, M)), NaN / False / inf where Lucas-Kanade was not run: not from a start over `outside_margin`
+        px outside the target image (a patch that has left the view), and the backward check not where the forward
+        track failed (those edges get no weight anyway). One OpenCV call per pair and direction; the per-point work
+        is most of a call (about 4 us a point, 0.5 ms at 96)."""
+        h, w = targets[0].grey.shape
+        P, M = uv.shape[:2]
+        forward, ok, err = np.full((P, M, 2), np.nan), np.zeros((P, M), bool), np.full((P, M), np.inf)
+        track = _within(guess, w, h, self.outside_margin)
+        for p in range(P):
+            i = np.flatnonzero(track[p])
+            if len(i):
+                forward[p, i], ok[p, i], err[p, i] = self._lk(sources[p], targets[p], uv[p, i], guess[p, i], levels)
+        forward_good = ok & _within(forward, w, h) & np.isfinite(forward).all(-1)
+        backward, ok_back = np.full((P, M, 2), np.nan), np.zeros((P, M), bool)
+        for p in range(P):
+            i = np.flatnonzero(forward_good[p])
+            if len(i):
+                backward[p, i], ok_back[p, i], _ = self._lk(targets[p], sources[p], forward[p, i], uv[p, i],
+                                                            self.backward_levels)
         return forward, forward_good, err, backward, ok_back
 
     def correct(self, sources, targets, uv_source, uv_reprojected, guided=False):
@@ -162,8 +169,8 @@ class KLTOperator:
         levels = self.guided_levels if guided else None
         if self.brightness:
             sources = self._at_target_exposure(sources, targets, uv_source, guess)
-        tracks = [self._track_pair(*pair, levels) for pair in zip(sources, targets, uv_source, guess)]
-        forward, forward_good, err, backward, ok_back = (np.stack(part) for part in zip(*tracks))
+        forward, forward_good, err, backward, ok_back = self._track_pairs(sources, targets, uv_source, guess,
+                                                                          levels)
         fb = np.linalg.norm(backward - uv_source, axis=-1)
         good = forward_good & ok_back & (fb < self.forward_backward_px)
         # (bounded first: LK returns huge or non-finite values for the patches it lost, masked out by `good` anyway)

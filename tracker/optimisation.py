@@ -10,6 +10,8 @@ import numpy as np
 import torch
 
 from tracker.bundle_adjustment import BAProblem, bundle_adjust, pair_transforms, residual_norms
+from tracker.lie import inverse
+from tracker.pose_only import homogeneous_points, place_pose
 
 
 class WindowOptimisation:
@@ -74,18 +76,26 @@ class WindowOptimisation:
         return float(cost)
 
     def _place_newest(self, iterations: int) -> None:
-        """Motion-only step: the newest pose from its correspondences alone (robust, ungated), so that the window's
-        outlier gate measures residuals from where the frame is rather than from where the motion model put it."""
+        """Motion-only step: the newest pose from its correspondences alone (robust, ungated; `pose_only`), so that
+        the window's outlier gate measures residuals from where the frame is rather than from where the motion model
+        put it."""
         if iterations <= 0:
             return
-        n, M = self.n, self.config.patches_per_frame
-        problem = self._problem(newest_pose_only=True)
-        if len(problem.edge_patch) < 6:
+        n, e = self.n, self.num_edges
+        newest = self.frame_index[n - 1]
+        use = np.flatnonzero((self.edge_dst[:e] == newest) & (self.edge_src[:e] != newest)
+                             & (self.edge_weight[:e, 0] > 0))
+        if len(use) < 6:
             return
-        poses, _, _ = bundle_adjust(problem, self.cam_from_world[:n].clone(), self.inv_depth[:n].reshape(n * M).clone(),
-                                    iterations=iterations, huber=self.config.huber_px, ep=self.config.pose_damping)
-        if torch.isfinite(poses[n - 1]).all():
-            self.cam_from_world[n - 1] = poses[n - 1]
+        src, patch = np.searchsorted(self.frame_index[:n], self.edge_src[use]), self.edge_patch[use]
+        world_from_cam = inverse(self.cam_from_world[:n]).numpy()
+        intrinsics = self.intrinsics.numpy()
+        points = homogeneous_points(world_from_cam[src], self.uv.numpy()[src, patch],
+                                    self.inv_depth.numpy()[src, patch], intrinsics)
+        pose = place_pose(self.cam_from_world[n - 1].numpy(), points, self.edge_target[use], self.edge_weight[use],
+                          intrinsics, iterations, self.config.huber_px, ep=self.config.pose_damping)
+        if np.isfinite(pose).all():
+            self.cam_from_world[n - 1] = torch.from_numpy(pose)
 
     def _step_is_sane(self, previous: torch.Tensor) -> bool:
         """Rejects a bundle adjustment result that moved an old (well-constrained) pose wildly."""

@@ -54,3 +54,24 @@ def test_transfer_jacobians_match_autograd():
         assert torch.allclose(jac[0][:, e], Ji[e], atol=1e-6, rtol=1e-6)
         assert torch.allclose(jac[1][:, e], Jj[e], atol=1e-6, rtol=1e-6)
         assert torch.allclose(jac[2][:, e], Jd[e], atol=1e-6, rtol=1e-6)
+
+
+def test_the_numpy_code_equals_the_torch_reference():
+    """CPU tensors without gradients go through numpy; it gives torch's values (small and large angles, a batch
+    and a single transform), and a tensor that needs gradients still gets torch's differentiable code."""
+    from tracker.lie import adjoint_torch, inverse_torch, se3_exp_torch, se3_log_torch
+
+    g = torch.Generator().manual_seed(3)
+    for scale in (1e-7, 1e-3, 0.3, 2.0):
+        xi = torch.randn(40, 6, generator=g, dtype=D) * scale
+        T = se3_exp_torch(xi)
+        assert torch.allclose(se3_exp(xi), T, atol=1e-14, rtol=0)
+        assert torch.allclose(se3_log(T), se3_log_torch(T), atol=1e-12, rtol=0)
+        assert torch.equal(inverse(T), inverse_torch(T))
+        assert torch.allclose(adjoint(T), adjoint_torch(T), atol=1e-14, rtol=0)
+    single = se3_exp_torch(torch.tensor([[0.1, -0.2, 0.3, 0.02, 0.01, -0.03]], dtype=D))[0]
+    assert se3_exp(torch.tensor([0.1, -0.2, 0.3, 0.02, 0.01, -0.03], dtype=D)).shape == (4, 4)
+    assert torch.allclose(inverse(single), inverse_torch(single), atol=1e-15)
+    xi = torch.full((2, 6), 0.1, dtype=D, requires_grad=True)
+    out = se3_exp(xi)
+    assert out.requires_grad and torch.allclose(out.detach(), se3_exp_torch(xi.detach()))
