@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from tracker.lie import adjoint, inverse, se3_exp
@@ -112,31 +113,32 @@ def solve(cam_from_world, inv_depth, free_poses, free_depths, B, gp, Ep, C, gd, 
 
 def solve_dense(cam_from_world, inv_depth, free_poses, free_depths, Bm, g, Em, C, gd, lm: float, ep: float):
     """`solve` on the system as matrices: Bm (6P, 6P), g (6P,), Em (6P, D) the pose-depth coupling, C (D,), gd (D,)
-    (pose variable v's rows 6v .. 6v + 5)."""
+    (pose variable v's rows 6v .. 6v + 5). The elimination and the solve run in numpy (CPU tensors): at a window's
+    size (6P about 60) each of torch's operations costs more than its arithmetic."""
     P, D = len(free_poses), len(free_depths)
     new_poses, new_depth = cam_from_world.clone(), inv_depth.clone()
+    Bm, g, Em, C, gd = (t.numpy() for t in (Bm, g, Em, C, gd))
     if D:
-        C = C + lm * C + 1e-4
-        Q = 1.0 / C
+        Q = 1.0 / (C + lm * C + 1e-4)
     if P:
         if D:
             S = Bm - (Em * Q) @ Em.T
             y = g - Em @ (Q * gd)
         else:
             S, y = Bm, g
-        S = S + torch.diag(lm * torch.diagonal(S) + ep)
-        L, info = torch.linalg.cholesky_ex(S)
-        if int(info) == 0:
-            dx = torch.cholesky_solve(y[:, None], L)[:, 0]
-        else:  # not positive definite (degenerate window): a least-squares step instead
-            dx = torch.linalg.lstsq(S, y[:, None]).solution[:, 0]
-        new_poses[free_poses] = se3_exp(dx.view(P, 6)) @ cam_from_world[free_poses]
+        S = S + np.diag(lm * np.diagonal(S) + ep)
+        try:
+            L = np.linalg.cholesky(S)
+            dx = np.linalg.solve(L.T, np.linalg.solve(L, y))
+        except np.linalg.LinAlgError:  # not positive definite (degenerate window): a least-squares step instead
+            dx = np.linalg.lstsq(S, y, rcond=None)[0]
+        new_poses[free_poses] = se3_exp(torch.from_numpy(dx.reshape(P, 6))) @ cam_from_world[free_poses]
         if D:
             dd = Q * (gd - Em.T @ dx)
     elif D:
         dd = Q * gd
     if D:
-        new_depth[free_depths] = (inv_depth[free_depths] + dd).clamp(1e-4, 20.0)
+        new_depth[free_depths] = (inv_depth[free_depths] + torch.from_numpy(dd)).clamp(1e-4, 20.0)
     return new_poses, new_depth
 
 

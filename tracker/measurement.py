@@ -7,10 +7,9 @@ from __future__ import annotations
 from typing import Optional
 
 import numpy as np
-import torch
 
 from tracker.lie import inverse
-from tracker.projective import apply_homography, reproject
+from tracker.projective import apply_homography, reproject_pairs
 
 
 class EdgeMeasurement:
@@ -18,14 +17,12 @@ class EdgeMeasurement:
 
     def _reprojections(self, pairs: list[tuple[int, int]]) -> np.ndarray:
         """(len(pairs), M, 2): the current reprojections of the patches of each pair's source slot into its target
-        slot, in one batched transfer."""
-        M = self.config.patches_per_frame
-        src = torch.tensor([a for a, _ in pairs])
-        dst = torch.tensor([b for _, b in pairs])
-        j_from_i = self.cam_from_world[dst] @ inverse(self.cam_from_world[src])  # (P, 4, 4)
-        guess, _ = reproject(j_from_i.repeat_interleave(M, 0), self.uv[src].reshape(-1, 2),
-                             self.inv_depth[src].reshape(-1), self.intrinsics)
-        return guess.numpy().reshape(len(pairs), M, 2)
+        slot."""
+        src = np.array([a for a, _ in pairs])
+        dst = np.array([b for _, b in pairs])
+        cam_from_world = self.cam_from_world.numpy()
+        j_from_i = cam_from_world[dst] @ inverse(self.cam_from_world[src]).numpy()  # (P, 4, 4)
+        return reproject_pairs(j_from_i, self.uv.numpy()[src], self.inv_depth.numpy()[src], self.intrinsics.numpy())
 
     def _add_edges(self, new: int) -> int:
         """Measures the edges of the new slot (the patches of the last `patch_lifetime` slots into it, its own patches

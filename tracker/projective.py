@@ -6,6 +6,7 @@ in their source frame with one inverse depth d; intrinsics are (fx, fy, cx, cy).
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from tracker.lie import adjoint, inverse
@@ -38,6 +39,18 @@ def reproject(j_from_i: torch.Tensor, uv: torch.Tensor, inv_depth: torch.Tensor,
     Zs = torch.where(Z.abs() < 1e-6, torch.full_like(Z, 1e-6), Z)
     uv_j = torch.stack([fx * P[:, 0] / Zs + cx, fy * P[:, 1] / Zs + cy], -1)
     return uv_j, torch.cat([P, inv_depth[:, None]], -1)
+
+
+def reproject_pairs(j_from_i: np.ndarray, uv: np.ndarray, inv_depth: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
+    """`reproject` in numpy for P pairs of frames, each pair's transform shared by its M points: j_from_i (P, 4, 4),
+    uv (P, M, 2) pixels in i, inv_depth (P, M) -> uv_j (P, M, 2) (the measurement's and the keyframe rule's
+    reprojections; no per-point 4x4 matrices)."""
+    fx, fy, cx, cy = intrinsics
+    ray = np.stack([(uv[..., 0] - cx) / fx, (uv[..., 1] - cy) / fy, np.ones(uv.shape[:-1])], -1)  # (P, M, 3)
+    P = ray @ np.swapaxes(j_from_i[:, :3, :3], -1, -2) + j_from_i[:, None, :3, 3] * inv_depth[..., None]
+    Z = P[..., 2]
+    Zs = np.where(np.abs(Z) < 1e-6, 1e-6, Z)
+    return np.stack([fx * P[..., 0] / Zs + cx, fy * P[..., 1] / Zs + cy], -1)
 
 
 def target_jacobians(point_j: torch.Tensor, t_ji: torch.Tensor, intrinsics: torch.Tensor):

@@ -6,11 +6,10 @@ from __future__ import annotations
 from typing import Optional
 
 import numpy as np
-import torch
 
 from tracker.events import KeyframeEvent
 from tracker.lie import inverse
-from tracker.projective import reproject
+from tracker.projective import reproject_pairs
 from tracker.trajectory import Trajectory
 from tracker.trajectory_io import interpolate_world_from_cam
 
@@ -63,15 +62,14 @@ class SlidingWindow:
 
     def _flow_magnitude(self, i: int, j: int) -> float:
         """DPVO's motion magnitude from slot i to j: half full flow, half translation-only flow, at 1/4 resolution."""
-        uv = self.uv[i]
-        m = len(uv)
-        j_from_i = self.cam_from_world[j] @ inverse(self.cam_from_world[i][None])[0]
-        full, _ = reproject(j_from_i.expand(m, 4, 4), uv, self.inv_depth[i], self.intrinsics)
-        t_only = torch.eye(4, dtype=torch.float64)
+        uv = self.uv[i].numpy()
+        j_from_i = (self.cam_from_world[j] @ inverse(self.cam_from_world[i][None])[0]).numpy()
+        t_only = np.eye(4)
         t_only[:3, 3] = j_from_i[:3, 3]
-        trans, _ = reproject(t_only.expand(m, 4, 4), uv, self.inv_depth[i], self.intrinsics)
-        flow = 0.5 * (full - uv).norm(dim=-1) + 0.5 * (trans - uv).norm(dim=-1)
-        return float(flow[torch.isfinite(flow)].mean()) * 0.25
+        full, trans = reproject_pairs(np.stack([j_from_i, t_only]), np.stack([uv, uv]),
+                                      np.stack([self.inv_depth[i].numpy()] * 2), self.intrinsics.numpy())
+        flow = 0.5 * np.linalg.norm(full - uv, axis=-1) + 0.5 * np.linalg.norm(trans - uv, axis=-1)
+        return float(flow[np.isfinite(flow)].mean()) * 0.25
 
     def _keyframe_rule(self) -> list[KeyframeEvent]:
         k = self.n - self.config.keyframe_index

@@ -75,3 +75,19 @@ def test_the_numpy_code_equals_the_torch_reference():
     xi = torch.full((2, 6), 0.1, dtype=D, requires_grad=True)
     out = se3_exp(xi)
     assert out.requires_grad and torch.allclose(out.detach(), se3_exp_torch(xi.detach()))
+
+
+def test_pairwise_reprojection_in_numpy_equals_reproject():
+    import numpy as np
+
+    from tracker.projective import reproject, reproject_pairs
+
+    g = torch.Generator().manual_seed(4)
+    P, M = 3, 20
+    j_from_i = _random_poses(P, 0.2, 5)
+    uv = torch.rand(P, M, 2, generator=g, dtype=D) * 300
+    d = torch.rand(P, M, generator=g, dtype=D) + 0.1
+    K = torch.tensor([250.0, 260.0, 160.0, 120.0], dtype=D)
+    expected, _ = reproject(j_from_i.repeat_interleave(M, 0), uv.reshape(-1, 2), d.reshape(-1), K)
+    got = reproject_pairs(j_from_i.numpy(), uv.numpy(), d.numpy(), K.numpy())
+    assert np.allclose(got.reshape(-1, 2), expected.numpy(), atol=1e-9, rtol=0)
