@@ -1,0 +1,96 @@
+"""Whose poses give the better NeRF, and why: stock nerfacto (benchmarks/nerfacto_peer.py) trained on the same frames of
+one generated room with four sets of poses, and the pose errors beside.
+
+    .venv/bin/python benchmarks/nerfacto_poses.py [--seed 40] [--frames 150] [--iterations 500] [--runs 2]
+
+The poses: nerfvo-process's (`--frames all`), the same carried into the ground truth's frame by their Sim(3)
+alignment (the same trajectory in another world: what nerfstudio's orientation and scaling of each world does),
+the ground truth, and one COLMAP run's (where it registers every frame). nerfvo's are trained `--runs` times, the
+others once. Pose errors after the Sim(3) alignment: per frame (median and maximum position and rotation error) and
+between consecutive frames (RPE).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from benchmarks.process_benchmark import run_process  # noqa: E402
+from dataparsers.detect import open_stream  # noqa: E402
+from dataparsers.synthetic.writer import generate_sequence  # noqa: E402
+from tracker.trajectory_error import ate  # noqa: E402
+
+
+def angle_deg(R: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations -> (N,) their angles in degrees."""
+    return np.degrees(np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+
+
+def pose_errors(estimate: np.ndarray, gt: np.ndarray) -> str:
+    """'position median / max (mm), rotation median / max (deg), RPE translation (mm) / rotation (deg)' of
+    world_from_cam (N, 4, 4) against the truth, after the Sim(3) alignment and the best-fitting world rotation."""
+    aligned = ate(estimate, gt).alignment.poses(estimate)
+    position = np.linalg.norm(aligned[:, :3, 3] - gt[:, :3, 3], axis=1) * 1000
+    u, _, vt = np.linalg.svd(np.einsum("nij,nkj->ik", gt[:, :3, :3], aligned[:, :3, :3]))
+    world = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+    rotation = angle_deg(np.einsum("nji,njk->nik", gt[:, :3, :3], world @ aligned[:, :3, :3]))
+    step = np.linalg.inv(np.linalg.inv(gt[:-1]) @ gt[1:]) @ (np.linalg.inv(aligned[:-1]) @ aligned[1:])
+    rpe_t = np.sqrt((np.linalg.norm(step[:, :3, 3], axis=1) ** 2).mean()) * 1000
+    rpe_r = np.sqrt((angle_deg(step[:, :3, :3]) ** 2).mean())
+    return (f"{np.median(position):.1f} / {position.max():.1f} | {np.median(rotation):.3f} / {rotation.max():.3f} | "
+            f"{rpe_t:.2f} / {rpe_r:.3f}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seed", type=int, default=40)
+    parser.add_argument("--frames", type=int, default=150)
+    parser.add_argument("--iterations", type=int, default=500)
+    parser.add_argument("--runs", type=int, default=2, help="trainings on nerfvo's poses")
+    parser.add_argument("--cache", type=Path, default=REPO / "data" / "bench")
+    args = parser.parse_args()
+    from benchmarks.colmap_peer import run_colmap
+    from benchmarks.nerfacto_peer import train_and_score
+    from nerfvo_method.dataset_export import DatasetFrame, write_dataset
+
+    root = args.cache / f"synthetic-seed{args.seed}-{args.frames}"
+    if not (root / "traj.txt").is_file():
+        generate_sequence(root, args.frames, 320, 240, args.seed)
+    stream = open_stream(root)
+    gt, intr = stream.gt_poses(), stream.intrinsics
+    with tempfile.TemporaryDirectory() as work:
+        work = Path(work)
+
+        def dataset(name: str, poses: np.ndarray) -> Path:
+            frames = (DatasetFrame(i, stream.records[i].timestamp, poses[i], stream.image(i))
+                      for i in range(len(stream)))
+            return write_dataset(work / name, (intr.fx, intr.fy, intr.cx, intr.cy), frames, []).parent
+
+        _, registered, ours = run_process(root, {}, 0, work)
+        if not registered.all():
+            raise SystemExit(f"nerfvo-process registered {registered.sum()} of {len(stream)} frames")
+        sets = [("nerfvo", ours, work / "nerfvo-dataset", args.runs),
+                ("nerfvo, in the truth's frame", ate(ours, gt).alignment.poses(ours), None, 1),
+                ("ground truth", gt, None, 1)]
+        colmap_registered, colmap_poses, _ = run_colmap(stream)
+        if colmap_registered.all():
+            sets.append(("COLMAP", colmap_poses, None, 1))
+        print("| poses | position error median / max (mm) | rotation median / max (deg) | RPE (mm / deg) "
+              "| nerfacto PSNR / SSIM |\n| --- | --- | --- | --- | --- |")
+        for number, (name, poses, data, runs) in enumerate(sets):
+            data = data or dataset(f"set{number}", poses)
+            scores = [train_and_score(data, args.iterations, work / f"nerfacto-{number}-{run}") for run in range(runs)]
+            cells = ", ".join(f"{s['psnr']:.2f} / {s['ssim']:.3f}" for s in scores)
+            errors = pose_errors(poses, gt) if name != "ground truth" else "0 | 0 | 0"
+            print(f"| {name} | {errors} | {cells} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
