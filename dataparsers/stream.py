@@ -104,9 +104,6 @@ class FrameStream:
     gt_mesh_path: Optional[Path] = None
     resize: Optional[tuple[int, int]] = None
     """(width, height) to resize every frame to, or None for the native size."""
-    tracking_pixels: Optional[int] = None
-    """Pixels per frame that NeRF-VO's protocol tracks this dataset at (7-Scenes, TUM, ScanNet: 320x240; Replica:
-    640x360); frames with more are tracked downscaled (`TrackerConfig.max_pixels`). None: at their own size."""
     skip_bad_frames: bool = False
     """`image_or_skip` returns None (and logs the file and the problem) for a frame that cannot be read."""
     _undistort_maps: Optional[tuple[np.ndarray, np.ndarray]] = field(default=None, repr=False)

@@ -12,9 +12,9 @@ class TrackerConfig:
 
     patches_per_frame: int = 96
     """Patches per frame (M)."""
-    max_pixels: Optional[int] = None
-    """Frames with more pixels than this are tracked downscaled to about this many; 0: the input size; None: the
-    dataset's convention (320x240 for 7-Scenes, TUM and ScanNet, else the input size)."""
+    max_pixels: int = 320 * 240
+    """Frames with more pixels than this are tracked downscaled to about this many (the pixel settings are tuned at
+    320x240); 0: the input size."""
     patch_size: int = 3
     """Side of each square patch (pixels)."""
     patch_selection: Literal["random", "gradient"] = "gradient"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -38,10 +38,7 @@ class TrackingRun:
 
 
 def tracker_for(stream, config: TrackerConfig) -> Tracker:
-    """A tracker for `stream` (a `dataparsers.stream.FrameStream`): its intrinsics, and `max_pixels` from the
-    dataset's convention where the config leaves it None."""
-    if config.max_pixels is None:
-        config = replace(config, max_pixels=stream.tracking_pixels or 0)
+    """A tracker for `stream` (a `dataparsers.stream.FrameStream`), with its intrinsics."""
     return Tracker(config, stream.intrinsics.as_array())
 
 

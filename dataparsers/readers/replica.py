@@ -77,6 +77,5 @@ def read_replica(root: Path) -> FrameStream:
         records=records,
         native_intrinsics=intrinsics,
         depth_scale=depth_scale,
-        tracking_pixels=640 * 360,
         gt_mesh_path=mesh if mesh.is_file() else None,
     )

@@ -43,8 +43,7 @@ def read_scannet(root: Path) -> FrameStream:
     if masked:
         LOGGER.warning("%s: %d frames have invalid (inf/NaN) ground-truth poses, masked: %s", root, len(masked),
                        masked[:10])
-    return FrameStream(name=root.name, root=root, records=records, native_intrinsics=intr, depth_scale=1000.0,
-                       tracking_pixels=320 * 240)
+    return FrameStream(name=root.name, root=root, records=records, native_intrinsics=intr, depth_scale=1000.0)
 
 
 def _finite_file(path: Path) -> bool:

@@ -56,5 +56,5 @@ def read_sevenscenes(root: Path) -> FrameStream:
         records.append(FrameRecord(float(number), image, depth if depth.is_file() else None, pose))
     return FrameStream(
         name=folder.name, root=root, records=records, native_intrinsics=intr,
-        depth_scale=1000.0, invalid_depth_values=(0, 65535), tracking_pixels=320 * 240,
+        depth_scale=1000.0, invalid_depth_values=(0, 65535),
     )

@@ -87,5 +87,4 @@ def read_tum(root: Path) -> FrameStream:
     intr = Intrinsics(640, 480, fx, fy, cx, cy, distortion).resized(width, height)
     return FrameStream(
         name=root.name, root=root, records=records, native_intrinsics=intr, depth_scale=5000.0,
-        tracking_pixels=320 * 240
     )

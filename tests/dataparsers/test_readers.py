@@ -218,7 +218,6 @@ def test_shared_sevenscenes():
     stream = open_stream(root, resize=(320, 240))
     assert len(stream) == 400 and stream.timestamps[0] == 0 and stream.timestamps[-1] == 399
     assert np.isclose(stream.native_intrinsics.fx, 585.0) and np.isclose(stream.intrinsics.fx, 292.5)
-    assert stream.tracking_pixels == 320 * 240  # the tracker's convention
     pose = stream.gt_poses()[0]
     assert np.allclose(pose[:3, :3] @ pose[:3, :3].T, np.eye(3), atol=1e-2)  # KinectFusion's, nearly orthonormal
     depth = stream.gt_depth(0)

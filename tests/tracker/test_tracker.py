@@ -176,15 +176,21 @@ def test_large_frames_are_tracked_at_the_working_size(sequence):
         np.testing.assert_array_equal(b.intrinsics, large_intrinsics)
 
 
-def test_the_working_size_follows_the_dataset_unless_set(sequence):
-    from dataclasses import replace
-
-    from tracker.run import tracker_for
-
-    convention = replace(sequence, tracking_pixels=80 * 60)
-    assert tracker_for(convention, TrackerConfig()).config.max_pixels == 80 * 60
-    assert tracker_for(convention, TrackerConfig(max_pixels=0)).config.max_pixels == 0
-    assert tracker_for(replace(sequence, tracking_pixels=None), TrackerConfig()).config.max_pixels == 0
+def test_every_input_gets_the_same_working_size_rule():
+    """No dataset has its own: frames over 320x240 pixels are tracked at about that many, aspect kept, whatever
+    reader gave them; smaller frames and `max_pixels` 0 at their own size."""
+    for (w, h) in ((640, 480), (1241, 376), (1920, 1080)):
+        tracker = Tracker(TrackerConfig(), [500.0, 500.0, w / 2, h / 2])
+        tracker.image_shape = (h, w)
+        tracker._choose_working_size()
+        ww, wh = tracker.working_size
+        assert abs(ww * wh / (320 * 240) - 1) < 0.01 and abs(ww / wh / (w / h) - 1) < 0.01
+    assert Tracker(TrackerConfig(), [500.0, 500.0, 320.0, 240.0]).working_size is None
+    for shape, config in (((240, 320), TrackerConfig()), ((480, 640), TrackerConfig(max_pixels=0))):
+        tracker = Tracker(config, [500.0, 500.0, 320.0, 240.0])
+        tracker.image_shape = shape
+        tracker._choose_working_size()
+        assert tracker.working_size is None
 
 
 def test_guided_frames_track_their_older_pairs_from_corrected_starts(sequence, monkeypatch):
