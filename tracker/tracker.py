@@ -20,6 +20,7 @@ from tracker.lie import inverse, se3_exp, se3_log
 from tracker.measurement import EdgeMeasurement
 from tracker.optimisation import WindowOptimisation
 from tracker.patches import select_patches
+from tracker.threads import one_thread_each
 from tracker.trajectory import Trajectory
 from tracker.window import SlidingWindow
 from tracker.two_view import two_view_start
@@ -38,7 +39,9 @@ class Tracker(EdgeMeasurement, WindowOptimisation, SlidingWindow):
     """DPVO-style sparse patch visual odometry with a pluggable correspondence operator."""
 
     def __init__(self, config: TrackerConfig, intrinsics, operator: Optional[CorrespondenceOperator] = None):
-        """intrinsics: fx fy cx cy at the size of the images that will be passed in."""
+        """intrinsics: fx fy cx cy at the size of the images that will be passed in. Keeps torch and numpy's BLAS
+        on one thread in this process from here on (`tracker.threads`)."""
+        one_thread_each()
         self.config = config
         self.input_intrinsics = torch.as_tensor(np.asarray(intrinsics, np.float64))
         valid = torch.isfinite(self.input_intrinsics).all() and (self.input_intrinsics[:2] > 0).all()

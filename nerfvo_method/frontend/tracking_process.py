@@ -114,13 +114,10 @@ def run_tracker(stream, config: TrackerConfig, run_dir: Path, fps: Optional[floa
 
 
 def _track(stream, config: TrackerConfig, run_dir: Path, fps: Optional[float], out, stop, parent: int) -> None:
-    import torch
-
     from dataparsers.stream import DataError
     from tracker.run import tracker_for
 
-    put = sender(out, parent)
-    torch.set_num_threads(1)  # small operations: threads would only fight the trainer's
+    put = sender(out, parent)  # (the tracker keeps torch and numpy's BLAS on one thread here: tracker.threads)
     tracker = tracker_for(stream, config)
     start = time.perf_counter()
     logging.getLogger("nerfvo.tracking").info("tracking %d frames of %s", len(stream), stream.root)
