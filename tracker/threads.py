@@ -2,11 +2,9 @@
 
 The tracker's torch and numpy work is small (4x4 to 60x60 matrices, a few thousand points), and the threads that
 torch (OpenMP) and numpy's OpenBLAS start for it spin while idle. On a 2-core machine they take the core that
-OpenCV's Lucas-Kanade runs its second thread on. Measured on the demo room (docs/decisions.md): numpy's products on
-OpenBLAS's two threads made the tracker 12-17 % slower than torch's, one OpenBLAS thread 10-25 % faster than either,
-and torch on one thread another 10 %. nerfvo's own processes track in a process of their own
-(`nerfvo_method/frontend/tracking_process.py`), so the limits reach nothing else there; a program that tracks in the
-process it trains in gets them too.
+OpenCV's Lucas-Kanade runs its second thread on (measurements: docs/decisions.md). nerfvo's own processes track in a
+process of their own (`nerfvo_method/frontend/tracking_process.py`), so the limits reach nothing else there; a
+program that tracks in the process it trains in gets them too.
 """
 
 from __future__ import annotations
