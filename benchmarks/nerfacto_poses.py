@@ -22,15 +22,10 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from benchmarks.process_benchmark import run_process  # noqa: E402
+from benchmarks.process_benchmark import run_process, world_rotation  # noqa: E402
 from dataparsers.detect import open_stream  # noqa: E402
 from dataparsers.synthetic.writer import generate_sequence  # noqa: E402
-from tracker.trajectory_error import ate  # noqa: E402
-
-
-def angle_deg(R: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotations -> (N,) their angles in degrees."""
-    return np.degrees(np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+from tracker.trajectory_error import ate, rotation_angles_deg, rotation_rms_deg  # noqa: E402
 
 
 def pose_errors(estimate: np.ndarray, gt: np.ndarray) -> str:
@@ -38,12 +33,10 @@ def pose_errors(estimate: np.ndarray, gt: np.ndarray) -> str:
     world_from_cam (N, 4, 4) against the truth, after the Sim(3) alignment and the best-fitting world rotation."""
     aligned = ate(estimate, gt).alignment.poses(estimate)
     position = np.linalg.norm(aligned[:, :3, 3] - gt[:, :3, 3], axis=1) * 1000
-    u, _, vt = np.linalg.svd(np.einsum("nij,nkj->ik", gt[:, :3, :3], aligned[:, :3, :3]))
-    world = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
-    rotation = angle_deg(np.einsum("nji,njk->nik", gt[:, :3, :3], world @ aligned[:, :3, :3]))
+    rotation = rotation_angles_deg(world_rotation(aligned, gt) @ aligned[:, :3, :3], gt[:, :3, :3])
     step = np.linalg.inv(np.linalg.inv(gt[:-1]) @ gt[1:]) @ (np.linalg.inv(aligned[:-1]) @ aligned[1:])
     rpe_t = np.sqrt((np.linalg.norm(step[:, :3, 3], axis=1) ** 2).mean()) * 1000
-    rpe_r = np.sqrt((angle_deg(step[:, :3, :3]) ** 2).mean())
+    rpe_r = rotation_rms_deg(step[:, :3, :3], np.broadcast_to(np.eye(3), step[:, :3, :3].shape))
     return (f"{np.median(position):.1f} / {position.max():.1f} | {np.median(rotation):.3f} / {rotation.max():.3f} | "
             f"{rpe_t:.2f} / {rpe_r:.3f}")
 

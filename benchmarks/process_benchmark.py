@@ -80,13 +80,18 @@ def colmap_dataset(stream, registered: np.ndarray, poses: np.ndarray, out: Path)
     return write_dataset(out, (intr.fx, intr.fy, intr.cx, intr.cy), frames, [])
 
 
-def rotation_rmse_deg(estimate: np.ndarray, gt: np.ndarray) -> float:
-    """RMS angle (degrees) between each estimated and true camera rotation after the one world rotation that fits
-    them best (the chordal mean, by SVD): no frame is the reference, so one badly placed frame counts once."""
+def world_rotation(estimate: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """(3, 3) the one world rotation (gt world <- estimate world) that fits the camera rotations of world_from_cam
+    estimate and gt (N, 4, 4) best (the chordal mean, by SVD): no frame is the reference."""
     fit = np.einsum("nij,nkj->ik", gt[:, :3, :3], estimate[:, :3, :3])  # sum of R_gt R_est^T
     u, _, vt = np.linalg.svd(fit)
-    world = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt  # gt_world <- estimate_world
-    return rotation_rms_deg(world @ estimate[:, :3, :3], gt[:, :3, :3])
+    return u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+
+
+def rotation_rmse_deg(estimate: np.ndarray, gt: np.ndarray) -> float:
+    """RMS angle (degrees) between each estimated and true camera rotation after `world_rotation`, so that one badly
+    placed frame counts once."""
+    return rotation_rms_deg(world_rotation(estimate, gt) @ estimate[:, :3, :3], gt[:, :3, :3])
 
 
 def score(gt: np.ndarray, registered: np.ndarray, poses: np.ndarray) -> str:

@@ -111,6 +111,17 @@ def solve(cam_from_world, inv_depth, free_poses, free_depths, B, gp, Ep, C, gd, 
                        lm, ep)
 
 
+def damped_solve(S: np.ndarray, y: np.ndarray, lm: float, ep: float) -> np.ndarray:
+    """(S + diag(lm * diag(S) + ep))^-1 y for a symmetric S (n, n), y (n,): by Cholesky, or a least-squares step where
+    the damped S is not positive definite (a degenerate window)."""
+    S = S + np.diag(lm * np.diagonal(S) + ep)
+    try:
+        L = np.linalg.cholesky(S)
+        return np.linalg.solve(L.T, np.linalg.solve(L, y))
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(S, y, rcond=None)[0]
+
+
 def solve_dense(cam_from_world, inv_depth, free_poses, free_depths, Bm, g, Em, C, gd, lm: float, ep: float):
     """`solve` on the system as matrices: Bm (6P, 6P), g (6P,), Em (6P, D) the pose-depth coupling, C (D,), gd (D,)
     (pose variable v's rows 6v .. 6v + 5). The elimination and the solve run in numpy (CPU tensors): at a window's
@@ -126,12 +137,7 @@ def solve_dense(cam_from_world, inv_depth, free_poses, free_depths, Bm, g, Em, C
             y = g - Em @ (Q * gd)
         else:
             S, y = Bm, g
-        S = S + np.diag(lm * np.diagonal(S) + ep)
-        try:
-            L = np.linalg.cholesky(S)
-            dx = np.linalg.solve(L.T, np.linalg.solve(L, y))
-        except np.linalg.LinAlgError:  # not positive definite (degenerate window): a least-squares step instead
-            dx = np.linalg.lstsq(S, y, rcond=None)[0]
+        dx = damped_solve(S, y, lm, ep)
         new_poses[free_poses] = se3_exp(torch.from_numpy(dx.reshape(P, 6))) @ cam_from_world[free_poses]
         if D:
             dd = Q * (gd - Em.T @ dx)

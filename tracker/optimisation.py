@@ -17,10 +17,9 @@ from tracker.pose_only import homogeneous_points, place_pose
 class WindowOptimisation:
     """The tracker's bundle adjustment (a mixin of `Tracker`, over its buffers)."""
 
-    def _problem(self, gated: bool = False, newest_pose_only: bool = False) -> BAProblem:
+    def _problem(self, gated: bool = False) -> BAProblem:
         """The window's bundle adjustment problem; `gated`: without the edges whose current reprojection lies over
-        `outlier_px` from their correspondence; `newest_pose_only`: the edges into the newest frame, its pose the
-        only unknown."""
+        `outlier_px` from their correspondence."""
         n, M = self.n, self.config.patches_per_frame
         e = self.num_edges
         index = self.frame_index[:n]
@@ -30,13 +29,9 @@ class WindowOptimisation:
         use = weight[:, 0] > 0
         if gated and self.config.outlier_px > 0:
             use &= self._residual_norms(src_slot, dst_slot) <= self.config.outlier_px
+        # Slot 0 is the gauge (the first frame, then the oldest fixed pose once that has left the window).
         pose_free = torch.zeros(n, dtype=torch.bool)
-        if newest_pose_only:
-            use &= (dst_slot == n - 1) & (src_slot != n - 1)
-            pose_free[n - 1] = True
-        else:
-            # Slot 0 is the gauge (the first frame, then the oldest fixed pose once that has left the window).
-            pose_free[max(1, n - self.config.optimization_window) :] = True
+        pose_free[max(1, n - self.config.optimization_window) :] = True
         return BAProblem(
             intrinsics=self.intrinsics,
             uv=self.uv[:n].reshape(n * M, 2),
@@ -46,7 +41,7 @@ class WindowOptimisation:
             target=torch.from_numpy(self.edge_target[:e][use]),
             weight=torch.from_numpy(weight[use]),
             pose_free=pose_free,
-            depth_free=torch.full((n * M,), not newest_pose_only, dtype=torch.bool),
+            depth_free=torch.ones(n * M, dtype=torch.bool),
         )
 
     def _residual_norms(self, src_slot: np.ndarray, dst_slot: np.ndarray) -> np.ndarray:

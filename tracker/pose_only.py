@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from tracker.bundle_adjustment import damped_solve
 from tracker.lie import se3_exp
 from tracker.projective import MIN_DEPTH
 
@@ -59,16 +60,11 @@ def pose_system(cam_from_world: np.ndarray, points: np.ndarray, target: np.ndarr
 def place_pose(cam_from_world: np.ndarray, points: np.ndarray, target: np.ndarray, weight: np.ndarray,
                intrinsics: np.ndarray, iterations: int, huber: float, lm: float = 1e-4, ep: float = 1.0
                ) -> np.ndarray:
-    """`iterations` damped Gauss-Newton steps on cam_from_world (4, 4) (see `pose_system`); the damping as
-    `bundle_adjustment.solve_dense`'s: lm times the diagonal plus ep. Returns the new cam_from_world (4, 4)."""
+    """`iterations` damped Gauss-Newton steps on cam_from_world (4, 4) (see `pose_system`), solved as the window's
+    (`bundle_adjustment.damped_solve`: lm times the diagonal plus ep). Returns the new cam_from_world (4, 4)."""
     pose = np.array(cam_from_world, np.float64)
     for _ in range(iterations):
         H, g, _ = pose_system(pose, points, target, weight, intrinsics, huber)
-        S = H + np.diag(lm * np.diagonal(H) + ep)
-        try:
-            L = np.linalg.cholesky(S)
-            dx = np.linalg.solve(L.T, np.linalg.solve(L, g))
-        except np.linalg.LinAlgError:  # not positive definite: a least-squares step instead
-            dx = np.linalg.lstsq(S, g, rcond=None)[0]
+        dx = damped_solve(H, g, lm, ep)
         pose = se3_exp(torch.from_numpy(dx)[None])[0].numpy() @ pose
     return pose

@@ -82,9 +82,14 @@ def ate(estimate_world_from_cam: Float[np.ndarray, "N 4 4"], gt_world_from_cam: 
                float(errors.max()), int(valid.sum()), alignment)
 
 
+def rotation_angles_deg(estimate_rotations: Float[np.ndarray, "N 3 3"], gt_rotations: Float[np.ndarray, "N 3 3"]
+                        ) -> Float[np.ndarray, "N"]:
+    """The angle between each estimated and true rotation (degrees), both in one frame."""
+    diff = np.einsum("nji,njk->nik", gt_rotations, estimate_rotations)
+    return np.degrees(np.arccos(np.clip((np.trace(diff, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+
+
 def rotation_rms_deg(estimate_rotations: Float[np.ndarray, "N 3 3"], gt_rotations: Float[np.ndarray, "N 3 3"]
                      ) -> float:
-    """RMS over the N pairs of the angle between each estimated and true rotation (degrees), both in one frame."""
-    diff = np.einsum("nji,njk->nik", gt_rotations, estimate_rotations)
-    angle = np.arccos(np.clip((np.trace(diff, axis1=1, axis2=2) - 1) / 2, -1, 1))
-    return float(np.degrees(np.sqrt(np.mean(angle**2))))
+    """RMS over the N pairs of `rotation_angles_deg`."""
+    return float(np.sqrt(np.mean(rotation_angles_deg(estimate_rotations, gt_rotations) ** 2)))
