@@ -1,7 +1,8 @@
 // Bundle adjustment's linear system in one pass: the residual, robust weight and closed-form Jacobians of every
 // edge (as `bundle_adjustment._edge_terms` and `projective.target_jacobians`), summed per pose pair, so that no
-// (E, 2, 6, 6) temporaries are formed (`edge_system`), then placed in the reduced pose / depth system
-// (`reduced_system`, exposed). The torch code in bundle_adjustment.py is the reference this is tested against.
+// (E, 2, 6, 6) temporaries are formed (`edge_system`, exposed for the sparse whole-sequence step), then placed in the
+// window's dense reduced pose / depth system (`reduced_system`, exposed). The torch code in bundle_adjustment.py is
+// the reference this is tested against.
 //
 // Shapes (float64 unless said otherwise):
 //   uv        [E, 2]  the patch centre of each edge in its source frame i (pixels)
@@ -265,5 +266,6 @@ std::vector<torch::Tensor> reduced_system(torch::Tensor uv, torch::Tensor inv_de
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("reduced_system", &reduced_system, "Bundle adjustment's reduced pose / depth system of a step (CPU, float64)");
+  m.def("edge_system", &edge_system, "Each edge's terms of a step, the pose-j blocks summed per pose pair (CPU, float64)");
   m.def("residual_norms", &residual_norms, "Each edge's reprojection error in pixels (CPU, float64)");
 }

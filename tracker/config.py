@@ -89,5 +89,8 @@ class TrackerConfig:
     """Fewer weighted correspondences than this into a new frame means tracking is lost for it."""
     max_lost_frames: int = 8
     """After this many consecutive lost frames the tracker re-initialises."""
+    global_iterations: int = 0
+    """Gauss-Newton steps of a bundle adjustment over the whole sequence when it ends (every frame that was in the
+    window, every correspondence); 0: none. Memory then grows by about 30 kB a frame."""
     seed: int = 0
     """Seed of the random patch selection."""

@@ -91,6 +91,12 @@ class EdgeMeasurement:
         return H if np.percentile(residual, 90) <= self.config.klt_guided_fit_px else None
 
     def _remove_edges(self, keep: np.ndarray) -> None:
+        """Keeps the edges where `keep` (num_edges,) is True; the others go to the archive where there is one."""
+        if self.archive is not None:
+            gone = ~keep
+            e = self.num_edges
+            self.archive.add_edges(self.edge_src[:e][gone], self.edge_patch[:e][gone], self.edge_dst[:e][gone],
+                                   self.edge_target[:e][gone], self.edge_weight[:e][gone])
         count = int(keep.sum())
         for name in ("edge_src", "edge_patch", "edge_dst", "edge_target", "edge_weight"):
             array = getattr(self, name)

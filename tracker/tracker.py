@@ -17,7 +17,9 @@ from tracker.config import TrackerConfig
 from tracker.correspondence import CorrespondenceOperator, FrameImage, KLTOperator
 from tracker.events import KeyframeEvent, TrackingLost
 from tracker.lie import inverse, se3_exp, se3_log
+from tracker.global_refinement import GlobalSettings, refine_globally
 from tracker.measurement import EdgeMeasurement
+from tracker.measurement_archive import MeasurementArchive
 from tracker.optimisation import WindowOptimisation
 from tracker.patches import select_patches
 from tracker.threads import one_thread_each
@@ -75,6 +77,8 @@ class Tracker(EdgeMeasurement, WindowOptimisation, SlidingWindow):
         self.edge_target = np.zeros((E, 2))
         self.edge_weight = np.zeros((E, 2))
         self.num_edges = 0
+        # What leaves the window, for the bundle adjustment of the whole sequence (`global_iterations`).
+        self.archive: Optional[MeasurementArchive] = MeasurementArchive() if config.global_iterations > 0 else None
         # Whole-sequence bookkeeping (grows with the trajectory only).
         self.timestamps: list[float] = []
         self.final_cam_from_world: dict[int, np.ndarray] = {}
@@ -138,6 +142,8 @@ class Tracker(EdgeMeasurement, WindowOptimisation, SlidingWindow):
                 self._initialise()
                 self.initialized = True
                 self.initialisations += 1
+                if self.archive is not None:
+                    self.archive.segment_starts.append(int(self.frame_index[0]))
                 LOGGER.info("tracker initialised on %d frames", self.n)
                 # The initial frames older than the first one the keyframe rule will test are keyframes now.
                 events.extend(self._event(s) for s in range(self.n - self.config.keyframe_index + 1))
@@ -182,7 +188,8 @@ class Tracker(EdgeMeasurement, WindowOptimisation, SlidingWindow):
         return self.initialisations == 0 and patience > 0 and len(self.timestamps) >= patience
 
     def terminate(self) -> tuple[Trajectory, list[KeyframeEvent]]:
-        """Final optimisation; returns the trajectory of every frame and the events of the last keyframes."""
+        """Final optimisation (of the window, then with `global_iterations` of the whole sequence); returns the
+        trajectory of every frame and the events of the last keyframes (their poses the window's)."""
         events: list[KeyframeEvent] = []
         if self.n >= 2:
             self._optimise(self.config.init_iterations)
@@ -190,7 +197,18 @@ class Tracker(EdgeMeasurement, WindowOptimisation, SlidingWindow):
             index = int(self.frame_index[slot])
             if index not in self.secured:
                 events.append(self._event(slot))
-        return self.trajectory(), events
+        trajectory = self.trajectory()
+        if self.archive is not None and self.initialisations > 0:
+            e = self.num_edges  # the window's edges and patches join the archive
+            self.archive.add_edges(self.edge_src[:e], self.edge_patch[:e], self.edge_dst[:e], self.edge_target[:e],
+                                   self.edge_weight[:e])
+            for slot in range(self.n):
+                self.archive.add_patches(int(self.frame_index[slot]), self.uv[slot].numpy(),
+                                         self.inv_depth[slot].numpy())
+            c = self.config
+            trajectory = refine_globally(trajectory, self.archive, self.intrinsics.numpy(), c.patches_per_frame,
+                                         GlobalSettings(c.global_iterations, c.huber_px, c.outlier_px, c.pose_damping))
+        return trajectory, events
 
 
     # ---- frames and patches --------------------------------------------------------------------------------------

@@ -110,6 +110,8 @@ class SlidingWindow:
         bundle adjustment goes on moving them), or as final (unless keep_pose is False, where the caller has recorded
         it)."""
         index = int(self.frame_index[slot])
+        if self.archive is not None:
+            self.archive.add_patches(index, self.uv[slot].numpy(), self.inv_depth[slot].numpy())
 
         def relative_pose(other: int) -> np.ndarray:  # this slot's cam_from_world in the other slot's camera frame
             return (self.cam_from_world[slot] @ inverse(self.cam_from_world[other][None])[0]).numpy()

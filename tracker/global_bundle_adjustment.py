@@ -1,0 +1,187 @@
+"""Bundle adjustment of a whole sequence: the step of `bundle_adjustment.gauss_newton_step` (the reference it is
+tested against) with the reduced pose system kept sparse.
+
+The window's step builds the pose-depth coupling as a dense (6P, D) matrix, which is right at a window's size (P
+about 10, D about 2500) and impossible over a sequence (P in the thousands, D = 96 P). Here the coupling is a block
+sparse matrix of (6, 1) blocks, one per (pose, patch) that an edge joins: a patch couples its own frame and the
+frames it was measured in, so the Schur complement is banded in time. It is factorised by SuperLU. The sparsity
+pattern depends on the graph alone and is computed once per `sparse_bundle_adjust` (`SparseLayout`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from tracker.bundle_adjustment import BAProblem, SystemLayout, _edge_system, system_layout, variables
+from tracker.lie import adjoint, inverse, se3_exp
+from tracker.native_kernels import load_kernels
+from tracker.projective import MIN_DEPTH
+
+EDGE_CHUNK = 200_000
+"""Edges whose per-edge terms are formed at once in torch, where the C++ kernel is not built (about 1 kB an edge)."""
+
+
+@dataclass(frozen=True)
+class SparseLayout:
+    """The sparsity pattern of a problem's reduced system (block rows in pose variables)."""
+
+    base: SystemLayout
+    P: int
+    D: int
+    block_key: np.ndarray
+    """(NB,) the pose blocks (row * P + col) that are not zero, ascending"""
+    block_of_term: np.ndarray
+    """(4 NP',) the block each pair term [Hii[mi], Hjj[mj], Hij[both], Hji[both]] adds to"""
+    coupling_pose: np.ndarray
+    """(NC,) the pose variable of each (pose, patch) coupling block (ascending by pose, then patch)"""
+    coupling_depth: np.ndarray
+    """(NC,) its depth variable"""
+    coupling_of_term: np.ndarray
+    """(m_i + m_j,) the coupling block each edge term [ei[m_i], ej[m_j]] adds to"""
+    edge_i_var: np.ndarray
+    """(E,) each edge's source pose variable (-1: fixed)"""
+    edge_j_var: np.ndarray
+    edge_depth_var: np.ndarray
+
+
+def sparse_layout(problem: BAProblem, F: int) -> SparseLayout:
+    base = system_layout(problem, F)
+    pose_var, _, depth_var, _ = variables(problem)
+    P, D = len(base.free_poses), len(base.free_depths)
+    vi, vj = base.pair_vi.numpy(), base.pair_vj.numpy()
+    mi, mj = vi >= 0, vj >= 0
+    both = mi & mj
+    rows = np.concatenate([vi[mi], vj[mj], vi[both], vj[both]])
+    cols = np.concatenate([vi[mi], vj[mj], vj[both], vi[both]])
+    block_key, block_of_term = np.unique(rows * P + cols, return_inverse=True)
+    k = problem.edge_patch.numpy()
+    vk = depth_var.numpy()[k]
+    evi = pose_var.numpy()[problem.patch_frame.numpy()[k]]
+    evj = pose_var.numpy()[problem.edge_frame.numpy()]
+    m_i, m_j = (evi >= 0) & (vk >= 0), (evj >= 0) & (vk >= 0)
+    pose = np.concatenate([evi[m_i], evj[m_j]])
+    depth = np.concatenate([vk[m_i], vk[m_j]])
+    key, coupling_of_term = np.unique(pose * max(D, 1) + depth, return_inverse=True)
+    return SparseLayout(base, P, D, block_key, block_of_term, key // max(D, 1), key % max(D, 1), coupling_of_term,
+                        evi, evj, vk)
+
+
+def _edge_terms(problem: BAProblem, lay: SystemLayout, pair_j_from_i, AdT, inv_depth, huber: float,
+                use_kernels: bool):
+    """Hjj (NP, 6, 6), gj (NP, 6) summed per pose pair; per edge ei, ej (E, 6), C, gd (E,); the cost: the C++
+    kernel's `edge_system` where it built, else `bundle_adjustment._edge_system` in chunks of EDGE_CHUNK edges."""
+    kernels = load_kernels() if use_kernels else None
+    if kernels is not None and hasattr(kernels, "edge_system"):
+        k = lay.k
+        Hjj, gj, ei, ej, C, gd, cost = kernels.edge_system(problem.uv[k], inv_depth[k], problem.target,
+                                                           problem.weight, lay.pair, pair_j_from_i, AdT,
+                                                           problem.intrinsics, float(huber), MIN_DEPTH)
+        return Hjj, gj, ei, ej, C, gd, float(cost)
+    NP = pair_j_from_i.shape[0]
+    Hjj = torch.zeros(NP, 6, 6, dtype=torch.float64)
+    gj = torch.zeros(NP, 6, dtype=torch.float64)
+    per_edge, cost = [], 0.0
+    E = len(problem.edge_patch)
+    for start in range(0, E, EDGE_CHUNK):
+        part = slice(start, min(E, start + EDGE_CHUNK))
+        chunk = BAProblem(problem.intrinsics, problem.uv, problem.patch_frame, problem.edge_patch[part],
+                          problem.edge_frame[part], problem.target[part], problem.weight[part], problem.pose_free,
+                          problem.depth_free)
+        h, g, ei, ej, C, gd, c = _edge_system(chunk, lay.pair[part], pair_j_from_i, AdT, inv_depth, huber)
+        Hjj += h
+        gj += g
+        per_edge.append((ei, ej, C, gd))
+        cost += float(c)
+    if not per_edge:
+        return Hjj, gj, torch.zeros(0, 6), torch.zeros(0, 6), torch.zeros(0), torch.zeros(0), 0.0
+    ei, ej, C, gd = (torch.cat(t) for t in zip(*per_edge))
+    return Hjj, gj, ei, ej, C, gd, cost
+
+
+def _bsr(blocks: np.ndarray, block_rows: np.ndarray, block_cols: np.ndarray, shape: tuple[int, int]):
+    """A scipy BSR matrix of `blocks` (N, r, c) at block rows / columns (N,), sorted by row then column."""
+    import scipy.sparse as sp
+
+    r = blocks.shape[1]
+    indptr = np.searchsorted(block_rows, np.arange(shape[0] // r + 1))
+    return sp.bsr_matrix((blocks, block_cols, indptr), shape=shape, blocksize=blocks.shape[1:])
+
+
+def sparse_gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch.Tensor,
+                             lm: float = 1e-4, ep: float = 1.0, huber: float = 2.0, use_kernels: bool = True,
+                             layout: SparseLayout | None = None):
+    """One damped Gauss-Newton step, as `gauss_newton_step` (same damping, same robust weights, same clamping of the
+    depths), with sparse matrices. Returns the updated (cam_from_world, inv_depth) and the weighted cost before the
+    step. `use_kernels`: the per-edge terms in C++ where the kernel built, else in torch. `layout`:
+    `sparse_layout(problem, F)`, computed here when not given."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    F = cam_from_world.shape[0]
+    lay = layout if layout is not None else sparse_layout(problem, F)
+    base, P, D = lay.base, lay.P, lay.D
+    pair_j_from_i = cam_from_world[base.pair_j] @ inverse(cam_from_world[base.pair_i])  # (NP, 4, 4)
+    AdT = adjoint(pair_j_from_i).transpose(1, 2)  # (NP, 6, 6)
+    Hjj, gj, ei, ej, C_e, gd_e, cost = _edge_terms(problem, base, pair_j_from_i, AdT, inv_depth, huber, use_kernels)
+    # Per pose pair, with Ji = -Jj Ad: Hii = Ad^T Hjj Ad, Hij = -Ad^T Hjj, gi = -Ad^T gj.
+    Hij = -(AdT @ Hjj)
+    Hii = -(Hij @ AdT.transpose(1, 2))
+    gi = -(AdT @ gj[..., None])[..., 0]
+    Hii, Hjj, Hij, gi, gj, ei, ej, C_e, gd_e = (t.numpy() for t in (Hii, Hjj, Hij, gi, gj, ei, ej, C_e, gd_e))
+    vi, vj = base.pair_vi.numpy(), base.pair_vj.numpy()
+    mi, mj, both = vi >= 0, vj >= 0, (vi >= 0) & (vj >= 0)
+
+    vk = lay.edge_depth_var
+    mk = vk >= 0
+    C = np.bincount(vk[mk], C_e[mk], minlength=D)
+    gd = np.bincount(vk[mk], gd_e[mk], minlength=D)
+    Q = 1.0 / (C + lm * C + 1e-4)
+    new_poses, new_depth = cam_from_world.clone(), inv_depth.clone()
+    if P:
+        terms = np.concatenate([Hii[mi], Hjj[mj], Hij[both], Hij[both].transpose(0, 2, 1)]).reshape(-1, 36)
+        blocks = np.stack([np.bincount(lay.block_of_term, terms[:, a], minlength=len(lay.block_key))
+                           for a in range(36)], 1).reshape(-1, 6, 6)
+        S = _bsr(blocks, lay.block_key // P, lay.block_key % P, (6 * P, 6 * P))
+        g = np.zeros((P, 6))
+        np.add.at(g, vi[mi], gi[mi])
+        np.add.at(g, vj[mj], gj[mj])
+        g = g.reshape(6 * P)
+        if D:
+            m_i, m_j = (lay.edge_i_var >= 0) & mk, (lay.edge_j_var >= 0) & mk
+            edge_terms = np.concatenate([ei[m_i], ej[m_j]])
+            coupling = np.stack([np.bincount(lay.coupling_of_term, edge_terms[:, a],
+                                             minlength=len(lay.coupling_pose)) for a in range(6)], 1)  # (NC, 6)
+            scaled = _bsr((coupling * np.sqrt(Q[lay.coupling_depth])[:, None])[:, :, None], lay.coupling_pose,
+                          lay.coupling_depth, (6 * P, D))  # coupling Q^(1/2), (6, 1) blocks
+            S = S - scaled @ scaled.T.tobsr(blocksize=(1, 6))
+            Em = _bsr(coupling[:, :, None], lay.coupling_pose, lay.coupling_depth, (6 * P, D)).tocsr()
+            y = g - Em @ (Q * gd)
+        else:
+            y = g
+        S = S.tocsc()
+        S = S + sp.diags(lm * S.diagonal() + ep)
+        try:
+            dx = spla.splu(S.tocsc()).solve(y)
+        except RuntimeError:  # singular (a degenerate graph): a least-squares step
+            dx = spla.lsqr(S, y)[0]
+        new_poses[base.free_poses] = se3_exp(torch.from_numpy(dx.reshape(P, 6))) @ cam_from_world[base.free_poses]
+        dd = Q * (gd - Em.T @ dx) if D else None
+    else:
+        dd = Q * gd
+    if D:
+        new_depth[base.free_depths] = (inv_depth[base.free_depths] + torch.from_numpy(dd)).clamp(1e-4, 20.0)
+    return new_poses, new_depth, torch.tensor(cost, dtype=torch.float64)
+
+
+def sparse_bundle_adjust(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch.Tensor,
+                         iterations: int, **kwargs):
+    """`iterations` sparse steps; returns (cam_from_world, inv_depth, cost of the last linearisation)."""
+    cost = torch.tensor(0.0, dtype=torch.float64)
+    layout = sparse_layout(problem, cam_from_world.shape[0])
+    for _ in range(iterations):
+        cam_from_world, inv_depth, cost = sparse_gauss_newton_step(problem, cam_from_world, inv_depth,
+                                                                   layout=layout, **kwargs)
+    return cam_from_world, inv_depth, cost
