@@ -22,6 +22,7 @@
 // under 128 px; an invalid edge gets zero residual and weight. Jacobians that are not finite are zeroed.
 #include <torch/extension.h>
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <vector>
@@ -262,10 +263,54 @@ std::vector<torch::Tensor> reduced_system(torch::Tensor uv, torch::Tensor inv_de
   return {B, g, Em, C, gd, terms[6]};
 }
 
+// The Schur complement's pose blocks of the whole-sequence step: for every patch, the outer products of its coupling
+// blocks (each a 6-vector, already scaled by the square root of the patch's eliminated depth term), summed into the
+// block of their two poses; the blocks below the diagonal (row > col) are left zero (the matrix is symmetric).
+//   coupling    [NC, 6]  sorted by patch, then by pose
+//   pose        [NC]     int64: the pose variable of each
+//   patch_start [D + 1]  int64: where each patch's entries start in coupling
+//   block_key   [NB]     int64: ascending row * P + col of the blocks of the result (every pair of poses that share
+//                        a patch is among them)
+// Returns [NB, 6, 6].
+torch::Tensor schur_blocks(torch::Tensor coupling, torch::Tensor pose, torch::Tensor patch_start,
+                           torch::Tensor block_key, int64_t P) {
+  TORCH_CHECK(coupling.dtype() == torch::kFloat64 && pose.dtype() == torch::kInt64, "schur_blocks: float64 / int64");
+  coupling = coupling.contiguous();
+  pose = pose.contiguous();
+  patch_start = patch_start.contiguous();
+  block_key = block_key.contiguous();
+  const int64_t D = patch_start.size(0) - 1, NB = block_key.size(0);
+  auto out = torch::zeros({NB, 6, 6}, coupling.options());
+  const double* c = coupling.data_ptr<double>();
+  const int64_t* pv = pose.data_ptr<int64_t>();
+  const int64_t* start = patch_start.data_ptr<int64_t>();
+  const int64_t* keys = block_key.data_ptr<int64_t>();
+  double* S = out.data_ptr<double>();
+  for (int64_t d = 0; d < D; ++d) {
+    for (int64_t a = start[d]; a < start[d + 1]; ++a) {
+      // A patch's entries are in ascending pose, so are the keys of row pose[a]: found by one search, then walked.
+      // Only the blocks on and above the diagonal (pose[b] >= pose[a]); the caller mirrors the others.
+      const int64_t* at = std::lower_bound(keys, keys + NB, pv[a] * P + pv[a]);
+      const double* ca = c + 6 * a;
+      for (int64_t b = a; b < start[d + 1]; ++b) {
+        const int64_t key = pv[a] * P + pv[b];
+        while (at != keys + NB && *at < key) ++at;
+        TORCH_CHECK(at != keys + NB && *at == key, "schur_blocks: a pose pair missing from block_key");
+        double* blk = S + 36 * (at - keys);
+        const double* cb = c + 6 * b;
+        for (int i = 0; i < 6; ++i)
+          for (int j = 0; j < 6; ++j) blk[6 * i + j] += ca[i] * cb[j];
+      }
+    }
+  }
+  return out;
+}
+
 }  // namespace
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("reduced_system", &reduced_system, "Bundle adjustment's reduced pose / depth system of a step (CPU, float64)");
+  m.def("schur_blocks", &schur_blocks, "The whole-sequence step's Schur complement blocks (CPU, float64)");
   m.def("edge_system", &edge_system, "Each edge's terms of a step, the pose-j blocks summed per pose pair (CPU, float64)");
   m.def("residual_norms", &residual_norms, "Each edge's reprojection error in pixels (CPU, float64)");
 }

@@ -91,6 +91,9 @@ class TrackerConfig:
     """After this many consecutive lost frames the tracker re-initialises."""
     global_iterations: int = 0
     """Gauss-Newton steps of a bundle adjustment over the whole sequence when it ends (every frame that was in the
-    window, every correspondence); 0: none. Memory then grows by about 30 kB a frame."""
+    window, every correspondence; the last `global_frames` of them); 0: none."""
+    global_frames: int = 2000
+    """The whole-sequence bundle adjustment covers at most the last this many frames (memory: about 30 kB a frame);
+    earlier frames keep the window's poses."""
     seed: int = 0
     """Seed of the random patch selection."""

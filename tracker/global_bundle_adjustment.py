@@ -4,7 +4,8 @@ tested against) with the reduced pose system kept sparse.
 The window's step builds the pose-depth coupling as a dense (6P, D) matrix, which is right at a window's size (P
 about 10, D about 2500) and impossible over a sequence (P in the thousands, D = 96 P). Here the coupling is a block
 sparse matrix of (6, 1) blocks, one per (pose, patch) that an edge joins: a patch couples its own frame and the
-frames it was measured in, so the Schur complement is banded in time. It is factorised by SuperLU. The sparsity
+frames it was measured in, so the Schur complement is banded in time. Its blocks are summed per patch by the C++
+kernel's `schur_blocks` (else by scipy's block-sparse product), and it is factorised by SuperLU. The sparsity
 pattern depends on the graph alone and is computed once per `sparse_bundle_adjust` (`SparseLayout`).
 """
 
@@ -15,11 +16,14 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from tracker.bundle_adjustment import BAProblem, SystemLayout, _edge_system, system_layout, variables
+from tracker.bundle_adjustment import BAProblem, SystemLayout, _edge_system, damped_solve, system_layout, variables
 from tracker.lie import adjoint, inverse, se3_exp
 from tracker.native_kernels import load_kernels
 from tracker.projective import MIN_DEPTH
 
+DENSE_SOLVE = 3000
+"""Reduced systems up to this size (6 free poses a frame: 500 frames) are solved dense (Cholesky, as the window's),
+larger ones by sparse LU."""
 EDGE_CHUNK = 200_000
 """Edges whose per-edge terms are formed at once in torch, where the C++ kernel is not built (about 1 kB an edge)."""
 
@@ -32,7 +36,8 @@ class SparseLayout:
     P: int
     D: int
     block_key: np.ndarray
-    """(NB,) the pose blocks (row * P + col) that are not zero, ascending"""
+    """(NB,) the reduced system's blocks (row * P + col) that are not zero, ascending: those of the pose system and
+    of every pair of poses that share a patch"""
     block_of_term: np.ndarray
     """(4 NP',) the block each pair term [Hii[mi], Hjj[mj], Hij[both], Hji[both]] adds to"""
     coupling_pose: np.ndarray
@@ -41,6 +46,12 @@ class SparseLayout:
     """(NC,) its depth variable"""
     coupling_of_term: np.ndarray
     """(m_i + m_j,) the coupling block each edge term [ei[m_i], ej[m_j]] adds to"""
+    mirror: np.ndarray
+    """(NB,) the block of each block's transpose (col * P + row)"""
+    by_patch: np.ndarray
+    """(NC,) the coupling blocks in the order of their patch (for `schur_blocks`)"""
+    patch_start: np.ndarray
+    """(D + 1,) where each patch's blocks start in that order"""
     edge_i_var: np.ndarray
     """(E,) each edge's source pose variable (-1: fixed)"""
     edge_j_var: np.ndarray
@@ -48,6 +59,8 @@ class SparseLayout:
 
 
 def sparse_layout(problem: BAProblem, F: int) -> SparseLayout:
+    import scipy.sparse as sp
+
     base = system_layout(problem, F)
     pose_var, _, depth_var, _ = variables(problem)
     P, D = len(base.free_poses), len(base.free_depths)
@@ -56,7 +69,6 @@ def sparse_layout(problem: BAProblem, F: int) -> SparseLayout:
     both = mi & mj
     rows = np.concatenate([vi[mi], vj[mj], vi[both], vj[both]])
     cols = np.concatenate([vi[mi], vj[mj], vj[both], vi[both]])
-    block_key, block_of_term = np.unique(rows * P + cols, return_inverse=True)
     k = problem.edge_patch.numpy()
     vk = depth_var.numpy()[k]
     evi = pose_var.numpy()[problem.patch_frame.numpy()[k]]
@@ -65,8 +77,16 @@ def sparse_layout(problem: BAProblem, F: int) -> SparseLayout:
     pose = np.concatenate([evi[m_i], evj[m_j]])
     depth = np.concatenate([vk[m_i], vk[m_j]])
     key, coupling_of_term = np.unique(pose * max(D, 1) + depth, return_inverse=True)
-    return SparseLayout(base, P, D, block_key, block_of_term, key // max(D, 1), key % max(D, 1), coupling_of_term,
-                        evi, evj, vk)
+    coupling_pose, coupling_depth = key // max(D, 1), key % max(D, 1)
+    # The poses that share a patch: the pattern of coupling coupling^T.
+    pattern = sp.csr_matrix((np.ones(len(key)), (coupling_pose, coupling_depth)), shape=(P, max(D, 1)))
+    shared = (pattern @ pattern.T).tocoo()
+    block_key = np.union1d(rows * P + cols, shared.row.astype(np.int64) * P + shared.col)
+    mirror = np.searchsorted(block_key, (block_key % max(P, 1)) * P + block_key // max(P, 1))
+    by_patch = np.lexsort((coupling_pose, coupling_depth))
+    patch_start = np.searchsorted(coupling_depth[by_patch], np.arange(D + 1))
+    return SparseLayout(base, P, D, block_key, np.searchsorted(block_key, rows * P + cols), coupling_pose,
+                        coupling_depth, coupling_of_term, mirror, by_patch, patch_start, evi, evj, vk)
 
 
 def _edge_terms(problem: BAProblem, lay: SystemLayout, pair_j_from_i, AdT, inv_depth, huber: float,
@@ -110,12 +130,33 @@ def _bsr(blocks: np.ndarray, block_rows: np.ndarray, block_cols: np.ndarray, sha
     return sp.bsr_matrix((blocks, block_cols, indptr), shape=shape, blocksize=blocks.shape[1:])
 
 
+def _schur_blocks(scaled: np.ndarray, lay: SparseLayout, use_kernels: bool) -> np.ndarray:
+    """(NB, 6, 6): coupling Q coupling^T in the blocks of `lay.block_key`, from `scaled` (NC, 6), the coupling
+    blocks times the square root of their patch's Q."""
+    kernels = load_kernels() if use_kernels else None
+    if kernels is not None and hasattr(kernels, "schur_blocks"):
+        order = lay.by_patch
+        out = kernels.schur_blocks(torch.from_numpy(np.ascontiguousarray(scaled[order])),
+                                   torch.from_numpy(lay.coupling_pose[order]), torch.from_numpy(lay.patch_start),
+                                   torch.from_numpy(lay.block_key), lay.P).numpy()
+        lower = lay.block_key // lay.P > lay.block_key % lay.P
+        out[lower] = out[lay.mirror[lower]].transpose(0, 2, 1)
+        return out
+    X = _bsr(scaled[:, :, None], lay.coupling_pose, lay.coupling_depth, (6 * lay.P, lay.D))  # (6, 1) blocks
+    product = (X @ X.T.tobsr(blocksize=(1, 6))).tobsr(blocksize=(6, 6))
+    rows = np.repeat(np.arange(lay.P), np.diff(product.indptr))
+    out = np.zeros((len(lay.block_key), 6, 6))
+    np.add.at(out, np.searchsorted(lay.block_key, rows * lay.P + product.indices), product.data)
+    return out
+
+
 def sparse_gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch.Tensor,
                              lm: float = 1e-4, ep: float = 1.0, huber: float = 2.0, use_kernels: bool = True,
                              layout: SparseLayout | None = None):
     """One damped Gauss-Newton step, as `gauss_newton_step` (same damping, same robust weights, same clamping of the
     depths), with sparse matrices. Returns the updated (cam_from_world, inv_depth) and the weighted cost before the
-    step. `use_kernels`: the per-edge terms in C++ where the kernel built, else in torch. `layout`:
+    step. `use_kernels`: the per-edge terms and the Schur complement in C++ where the kernel built, else in torch
+    and scipy. `layout`:
     `sparse_layout(problem, F)`, computed here when not given."""
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
@@ -144,7 +185,6 @@ def sparse_gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, i
         terms = np.concatenate([Hii[mi], Hjj[mj], Hij[both], Hij[both].transpose(0, 2, 1)]).reshape(-1, 36)
         blocks = np.stack([np.bincount(lay.block_of_term, terms[:, a], minlength=len(lay.block_key))
                            for a in range(36)], 1).reshape(-1, 6, 6)
-        S = _bsr(blocks, lay.block_key // P, lay.block_key % P, (6 * P, 6 * P))
         g = np.zeros((P, 6))
         np.add.at(g, vi[mi], gi[mi])
         np.add.at(g, vj[mj], gj[mj])
@@ -154,19 +194,21 @@ def sparse_gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, i
             edge_terms = np.concatenate([ei[m_i], ej[m_j]])
             coupling = np.stack([np.bincount(lay.coupling_of_term, edge_terms[:, a],
                                              minlength=len(lay.coupling_pose)) for a in range(6)], 1)  # (NC, 6)
-            scaled = _bsr((coupling * np.sqrt(Q[lay.coupling_depth])[:, None])[:, :, None], lay.coupling_pose,
-                          lay.coupling_depth, (6 * P, D))  # coupling Q^(1/2), (6, 1) blocks
-            S = S - scaled @ scaled.T.tobsr(blocksize=(1, 6))
+            blocks -= _schur_blocks(coupling * np.sqrt(Q[lay.coupling_depth])[:, None], lay, use_kernels)
             Em = _bsr(coupling[:, :, None], lay.coupling_pose, lay.coupling_depth, (6 * P, D)).tocsr()
             y = g - Em @ (Q * gd)
         else:
             y = g
-        S = S.tocsc()
-        S = S + sp.diags(lm * S.diagonal() + ep)
-        try:
-            dx = spla.splu(S.tocsc()).solve(y)
-        except RuntimeError:  # singular (a degenerate graph): a least-squares step
-            dx = spla.lsqr(S, y)[0]
+        S = _bsr(blocks, lay.block_key // P, lay.block_key % P, (6 * P, 6 * P))
+        if 6 * P <= DENSE_SOLVE:
+            dx = damped_solve(S.toarray(), y, lm, ep)
+        else:
+            S = S.tocsc()
+            S = S + sp.diags(lm * S.diagonal() + ep)
+            try:
+                dx = spla.splu(S.tocsc()).solve(y)
+            except RuntimeError:  # singular (a degenerate graph): a least-squares step
+                dx = spla.lsqr(S, y)[0]
         new_poses[base.free_poses] = se3_exp(torch.from_numpy(dx.reshape(P, 6))) @ cam_from_world[base.free_poses]
         dd = Q * (gd - Em.T @ dx) if D else None
     else:

@@ -1,6 +1,6 @@
 """What leaves the sliding window, kept for the bundle adjustment of the whole sequence when it ends: every weighted
-correspondence (edge) and every frame's patches with their last inverse depths. It grows with the sequence (about 27
-bytes an edge, some 1000 edges a frame), so the tracker keeps one only where `global_iterations` asks for it."""
+correspondence (edge) and every frame's patches with their last inverse depths, of the last `global_frames` frames
+(about 27 bytes an edge, some 1000 edges a frame: memory is bounded, not growing with the sequence)."""
 
 from __future__ import annotations
 
@@ -44,6 +44,15 @@ class MeasurementArchive:
 
     def add_patches(self, frame: int, uv: np.ndarray, inv_depth: np.ndarray) -> None:
         self.patches[frame] = (uv.astype(np.float32), inv_depth.astype(np.float64))
+
+    def forget_before(self, frame: int) -> None:
+        """Drops the patches of the frames before `frame` in the order they were archived (which is time order to
+        within the window: a frame archived after a later one waits for it), and the stored edges that only dropped
+        frames used (the problem leaves out an edge whose source frame has no patches)."""
+        while self.patches and next(iter(self.patches)) < frame:
+            del self.patches[next(iter(self.patches))]
+        while self._edges and max(self._edges[0][0].max(), self._edges[0][2].max()) < frame:
+            self._edges.pop(0)
 
     def edges(self) -> ArchivedEdges:
         """Every archived edge, as one record (float64 and int64 again)."""

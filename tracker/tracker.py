@@ -119,6 +119,8 @@ class Tracker(EdgeMeasurement, WindowOptimisation, SlidingWindow):
             )
         index = len(self.timestamps)
         self.timestamps.append(float(timestamp))
+        if self.archive is not None:
+            self.archive.forget_before(index - self.config.global_frames)
         frame = self.operator.prepare(self._working_image(image))
         events: list[Event] = []
 

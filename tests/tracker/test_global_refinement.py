@@ -32,7 +32,7 @@ def test_the_sparse_step_equals_the_dense_one(monkeypatch, terms, free):
     if terms == "cpp":
         from tracker.native_kernels import load_kernels
 
-        assert hasattr(load_kernels(), "edge_system")
+        assert hasattr(load_kernels(), "edge_system") and hasattr(load_kernels(), "schur_blocks")
     if "chunks" in terms:
         monkeypatch.setattr(gba, "EDGE_CHUNK", 97)
     K, poses, uv, inv_depth, patch_frame, edge_patch, edge_frame, target = _synthetic_problem(F=7, M=25, seed=3)
