@@ -2,11 +2,13 @@
 one generated room with four sets of poses, and the pose errors beside.
 
     .venv/bin/python benchmarks/nerfacto_poses.py [--seed 40] [--frames 150] [--iterations 500] [--runs 2]
+        [--nerfvo-only] [--process-args="--tracker.global-iterations 10"]
 
 The poses: nerfvo-process's (`--frames all`), the same carried into the ground truth's frame by their Sim(3)
 alignment (the same trajectory in another world: what nerfstudio's orientation and scaling of each world does),
 the ground truth, and one COLMAP run's (where it registers every frame). nerfvo's are trained `--runs` times, the
-others once. Pose errors after the Sim(3) alignment: per frame (median and maximum position and rotation error) and
+others once (`--nerfvo-only`: nerfvo's alone; `--process-args`: further arguments of nerfvo-process). Pose errors
+after the Sim(3) alignment: per frame (median and maximum position and rotation error) and
 between consecutive frames (RPE).
 """
 
@@ -48,6 +50,8 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=500)
     parser.add_argument("--runs", type=int, default=2, help="trainings on nerfvo's poses")
     parser.add_argument("--cache", type=Path, default=REPO / "data" / "bench")
+    parser.add_argument("--nerfvo-only", action="store_true", help="train on nerfvo's poses alone")
+    parser.add_argument("--process-args", default="", help="further arguments of nerfvo-process, one string")
     args = parser.parse_args()
     from benchmarks.colmap_peer import run_colmap
     from benchmarks.nerfacto_peer import train_and_score
@@ -66,15 +70,17 @@ def main() -> None:
                       for i in range(len(stream)))
             return write_dataset(work / name, (intr.fx, intr.fy, intr.cx, intr.cy), frames, []).parent
 
-        _, registered, ours = run_process(root, {}, 0, work)
+        _, registered, ours = run_process(root, {}, 0, work, tuple(args.process_args.split()))
         if not registered.all():
             raise SystemExit(f"nerfvo-process registered {registered.sum()} of {len(stream)} frames")
-        sets = [("nerfvo", ours, work / "nerfvo-dataset", args.runs),
-                ("nerfvo, in the truth's frame", ate(ours, gt).alignment.poses(ours), None, 1),
-                ("ground truth", gt, None, 1)]
-        colmap_registered, colmap_poses, _ = run_colmap(stream)
-        if colmap_registered.all():
-            sets.append(("COLMAP", colmap_poses, None, 1))
+        sets = [("nerfvo" + (f" ({args.process_args})" if args.process_args else ""), ours,
+                 work / "nerfvo-dataset", args.runs)]
+        if not args.nerfvo_only:
+            sets += [("nerfvo, in the truth's frame", ate(ours, gt).alignment.poses(ours), None, 1),
+                     ("ground truth", gt, None, 1)]
+            colmap_registered, colmap_poses, _ = run_colmap(stream)
+            if colmap_registered.all():
+                sets.append(("COLMAP", colmap_poses, None, 1))
         print("| poses | position error median / max (mm) | rotation median / max (deg) | RPE (mm / deg) "
               "| nerfacto PSNR / SSIM |\n| --- | --- | --- | --- | --- |")
         for number, (name, poses, data, runs) in enumerate(sets):

@@ -44,15 +44,16 @@ def sequences(frames: int, seeds: list[int], cache: Path, real: bool = True):
         yield "7-Scenes redkitchen 0-399, stride 2", sevenscenes, {"resize": (320, 240), "stride": 2}
 
 
-def run_process(root: Path, selection: dict, refine: int, work: Path) -> tuple[float, np.ndarray, np.ndarray]:
+def run_process(root: Path, selection: dict, refine: int, work: Path, extra: tuple[str, ...] = ()
+                ) -> tuple[float, np.ndarray, np.ndarray]:
     """(seconds, (N,) registered, (N, 4, 4) world_from_cam in OpenCV axes) of the command `nerfvo-process --frames
-    all`, timed as a whole (start-up included)."""
+    all` (with the further arguments `extra`), timed as a whole (start-up included)."""
     from nerfvo_method.conventions import nerfstudio_to_opencv
 
     out = work / "nerfvo-dataset"
     shutil.rmtree(out, ignore_errors=True)
     command = [str(Path(sys.executable).parent / "nerfvo-process"), str(root), str(out), "--frames", "all",
-               "--refine", str(refine)]
+               "--refine", str(refine), *extra]
     if "stride" in selection:
         command += ["--stride", str(selection["stride"])]
     if "resize" in selection:

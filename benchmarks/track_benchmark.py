@@ -5,7 +5,8 @@
 
 Sequences: three synthetic rooms (seeds 0, 1, 2; 320x240) and the 7-Scenes frames in ../shared/data (at 320x240).
 Prints a markdown table; with several tracker seeds (the random draw of patch candidates) each cell lists one value
-per seed. `--set` overrides tracker settings (TrackerConfig fields).
+per seed. `--set` overrides tracker settings (TrackerConfig fields). fps counts the frames' tracking, as a camera
+streams them; "end" is the time `terminate()` takes after the last frame (the whole-sequence bundle adjustment).
 """
 
 from __future__ import annotations
@@ -61,20 +62,22 @@ def setting(text: str) -> tuple[str, object]:
 
 
 def track_timed(stream, config: TrackerConfig):
-    """(the trajectory, seconds of tracking): the frames decoded beforehand, outside the timing, as a camera would."""
+    """(the trajectory, seconds of the frames' tracking, seconds of `terminate`: the final window optimisation and the
+    whole-sequence bundle adjustment): the frames decoded beforehand, outside the timing, as a camera would."""
     images = [stream.image(i) for i in range(len(stream))]
     tracker = tracker_for(stream, config)
     start = time.perf_counter()
     for record, image in zip(stream.records, images):
         tracker(record.timestamp, image)
+    streamed = time.perf_counter()
     trajectory, _ = tracker.terminate()
-    return trajectory, time.perf_counter() - start
+    return trajectory, streamed - start, time.perf_counter() - streamed
 
 
 def run_tracker(stream, config: TrackerConfig):
-    trajectory, seconds = track_timed(stream, config)
+    trajectory, seconds, end = track_timed(stream, config)
     error = ate(trajectory.world_from_cam, stream.gt_poses()).rmse
-    return error, len(stream) / seconds, int(trajectory.keyframe.sum()), int(trajectory.lost.sum())
+    return error, len(stream) / seconds, end, int(trajectory.keyframe.sum()), int(trajectory.lost.sum())
 
 
 def main() -> None:
@@ -88,13 +91,14 @@ def main() -> None:
     parser.add_argument("--set", nargs="+", type=setting, default=[], metavar="FIELD=VALUE")
     args = parser.parse_args()
     config = replace(TrackerConfig(), keyframe_threshold=args.keyframe_threshold, **dict(args.set))
-    rows = ["| sequence | frames | nerfvo ATE (m) | nerfvo fps | keyframes | lost | COLMAP ATE (m) | COLMAP registered | COLMAP fps |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    rows = ["| sequence | frames | nerfvo ATE (m) | nerfvo fps | nerfvo end (s) | keyframes | lost | COLMAP ATE (m) | "
+            "COLMAP registered | COLMAP fps |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     load_kernels()  # built (or found) before any timing
     for name, stream in sequences(args.frames, args.cache, args.sequences):
         per_seed = [run_tracker(stream, replace(config, seed=seed)) for seed in args.tracker_seeds]
-        ate_cell, fps, keyframes, lost = (" / ".join(fmt.format(r[k]) for r in per_seed)
-                                          for k, fmt in enumerate(("{:.4f}", "{:.1f}", "{}", "{}")))
+        ate_cell, fps, end, keyframes, lost = (" / ".join(fmt.format(r[k]) for r in per_seed)
+                                               for k, fmt in enumerate(("{:.4f}", "{:.1f}", "{:.1f}", "{}", "{}")))
         colmap = ["-", "-", "-"]
         if args.colmap:
             sys.path.insert(0, str(REPO))
@@ -106,7 +110,8 @@ def main() -> None:
                 colmap = [f"{c_ate:.4f}", f"{registered.sum()}/{len(stream)}", f"{len(stream) / seconds:.2f}"]
             else:
                 colmap = ["failed", f"{registered.sum()}/{len(stream)}", f"{len(stream) / seconds:.2f}"]
-        rows.append(f"| {name} | {len(stream)} | {ate_cell} | {fps} | {keyframes} | {lost} | " + " | ".join(colmap) + " |")
+        rows.append(f"| {name} | {len(stream)} | {ate_cell} | {fps} | {end} | {keyframes} | {lost} | "
+                    + " | ".join(colmap) + " |")
         print(rows[-1], flush=True)
     print(f"\nkeyframe threshold {config.keyframe_threshold}, {config.patches_per_frame} patches per frame, tracker seeds "
           f"{args.tracker_seeds}, settings {dict(args.set) or 'default'}; "

@@ -6,7 +6,8 @@ motions, textures and sensors in other rooms and paths), and the real sequences 
 
 Settings are chosen on the tuning half and reported on the validation half, which is not looked at while choosing.
 Prints one markdown row per sequence (ATE RMSE in cm and in % of the path length, frames lost, fps of tracking
-alone, frames decoded beforehand), the rotation error, and a summary per half (median and worst % of path, the
+alone, frames decoded beforehand, and the seconds `terminate()` takes after the last frame: the whole-sequence
+bundle adjustment), the rotation error, and a summary per half (median and worst % of path, the
 sequences not tracked: over 2 % of the path, or over 1 degree for a camera turned on the spot, frames lost); `--plots DIR` saves a top view per sequence; `--colmap` adds COLMAP's ATE on the real sequences (minutes).
 """
 
@@ -116,7 +117,7 @@ def rotation_error_deg(estimate: np.ndarray, gt: np.ndarray) -> float:
 
 
 def track(stream, config: TrackerConfig, plot: Path | None) -> dict:
-    trajectory, seconds = track_timed(stream, config)
+    trajectory, seconds, end = track_timed(stream, config)
     gt = stream.gt_poses()
     error = ate(trajectory.world_from_cam, gt)
     length = path_length(gt)
@@ -126,7 +127,7 @@ def track(stream, config: TrackerConfig, plot: Path | None) -> dict:
                             {"nerfvo-track": error.alignment.points(trajectory.world_from_cam[valid, :3, 3])})
     return dict(ate_cm=100 * error.rmse, percent=100 * error.rmse / max(length, 1e-9), length_m=length,
                 rotation_deg=rotation_error_deg(trajectory.world_from_cam, gt),
-                lost=int(trajectory.lost.sum()), frames=len(stream), fps=len(stream) / seconds,
+                lost=int(trajectory.lost.sum()), frames=len(stream), fps=len(stream) / seconds, end_s=end,
                 keyframes=int(trajectory.keyframe.sum()))
 
 
@@ -174,8 +175,8 @@ def main() -> None:
     load_kernels()  # built (or found) before any timing
     if args.plots is not None:
         args.plots.mkdir(parents=True, exist_ok=True)
-    rows = ["| half | sequence | frames | path (m) | ATE (cm) | % of path | rotation (deg) | lost | fps | COLMAP |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    rows = ["| half | sequence | frames | path (m) | ATE (cm) | % of path | rotation (deg) | lost | fps | end (s) | COLMAP |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     by_half: dict[str, list[dict]] = {}
     jobs = [(c.half, c.name, lambda c=c: open_case(c, args.frames, args.cache))
             for c in generated_cases(photo_folder(args.cache)) if c.half in args.halves]
@@ -188,7 +189,8 @@ def main() -> None:
         by_half.setdefault(half, []).append(result)
         peer = colmap_ate(stream) if args.colmap and half == "real" else "-"
         rows.append(f"| {half} | {name} | {result['frames']} | {result['length_m']:.2f} | {result['ate_cm']:.2f} | "
-                    f"{result['percent']:.2f} | {result['rotation_deg']:.2f} | {result['lost']} | {result['fps']:.1f} | {peer} |")
+                    f"{result['percent']:.2f} | {result['rotation_deg']:.2f} | {result['lost']} | {result['fps']:.1f} | "
+                    f"{result['end_s']:.1f} | {peer} |")
         print(rows[-1], flush=True)
     print(f"\nsettings {dict(args.set) or 'default'}; peak RSS "
           f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB\n")

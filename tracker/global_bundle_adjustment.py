@@ -6,7 +6,7 @@ about 10, D about 2500) and impossible over a sequence (P in the thousands, D = 
 sparse matrix of (6, 1) blocks, one per (pose, patch) that an edge joins: a patch couples its own frame and the
 frames it was measured in, so the Schur complement is banded in time. Its blocks are summed per patch by the C++
 kernel's `schur_blocks` (else by scipy's block-sparse product), and it is factorised by SuperLU. The sparsity
-pattern depends on the graph alone and is computed once per `sparse_bundle_adjust` (`SparseLayout`).
+pattern depends on the graph alone and is computed once per problem (`sparse_layout`).
 """
 
 from __future__ import annotations
@@ -216,14 +216,3 @@ def sparse_gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, i
     if D:
         new_depth[base.free_depths] = (inv_depth[base.free_depths] + torch.from_numpy(dd)).clamp(1e-4, 20.0)
     return new_poses, new_depth, torch.tensor(cost, dtype=torch.float64)
-
-
-def sparse_bundle_adjust(problem: BAProblem, cam_from_world: torch.Tensor, inv_depth: torch.Tensor,
-                         iterations: int, **kwargs):
-    """`iterations` sparse steps; returns (cam_from_world, inv_depth, cost of the last linearisation)."""
-    cost = torch.tensor(0.0, dtype=torch.float64)
-    layout = sparse_layout(problem, cam_from_world.shape[0])
-    for _ in range(iterations):
-        cam_from_world, inv_depth, cost = sparse_gauss_newton_step(problem, cam_from_world, inv_depth,
-                                                                   layout=layout, **kwargs)
-    return cam_from_world, inv_depth, cost

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from tracker.bundle_adjustment import BAProblem, pair_transforms, residual_norms
-from tracker.global_bundle_adjustment import sparse_bundle_adjust
+from tracker.global_bundle_adjustment import sparse_gauss_newton_step, sparse_layout
 from tracker.measurement_archive import ArchivedEdges, MeasurementArchive
 from tracker.trajectory import Trajectory
 
@@ -112,13 +112,18 @@ def refine_globally(trajectory: Trajectory, archive: MeasurementArchive, intrins
     if len(glob.frames) < 3 or settings.iterations <= 0:
         return trajectory
     glob = gate_outliers(glob, settings.outlier_px)
-    poses, _, cost = sparse_bundle_adjust(glob.problem, glob.cam_from_world, glob.inv_depth, settings.iterations,
-                                          huber=settings.huber_px, ep=settings.pose_damping)
+    layout = sparse_layout(glob.problem, len(glob.frames))
+    poses, inv_depth, costs = glob.cam_from_world, glob.inv_depth, []
+    for _ in range(settings.iterations):
+        poses, inv_depth, cost = sparse_gauss_newton_step(glob.problem, poses, inv_depth, huber=settings.huber_px,
+                                                          ep=settings.pose_damping, layout=layout)
+        costs.append(float(cost))
     refined = np.linalg.inv(poses.numpy())
-    if not np.isfinite(refined).all():
-        LOGGER.warning("the bundle adjustment of the whole sequence diverged; the window's poses are kept")
+    if not (np.isfinite(refined).all() and np.isfinite(costs).all()) or costs[-1] > costs[0]:
+        LOGGER.warning("the bundle adjustment of the whole sequence did not converge (cost %.4g, then %.4g); the "
+                       "window's poses are kept", costs[0], costs[-1])
         return trajectory
-    LOGGER.info("bundle adjustment of the whole sequence: %d frames, %d edges, %d steps, cost %.4g, %.1f s",
-                len(glob.frames), len(glob.problem.edge_patch), settings.iterations, float(cost),
+    LOGGER.info("bundle adjustment of the whole sequence: %d frames, %d edges, %d steps, cost %.4g -> %.4g, %.1f s",
+                len(glob.frames), len(glob.problem.edge_patch), settings.iterations, costs[0], costs[-1],
                 time.perf_counter() - started)
     return replace(trajectory, world_from_cam=follow_refined(trajectory.world_from_cam, refined, glob.frames))

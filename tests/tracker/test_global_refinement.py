@@ -92,9 +92,9 @@ def _centre_error(trajectory: Trajectory) -> float:
     return float(np.sqrt(((scale * centres - truth) ** 2).sum(1).mean()))
 
 
-def _track(global_iterations: int) -> tuple[CountingTracker, Trajectory]:
+def _track(global_iterations: int, **config) -> tuple[CountingTracker, Trajectory]:
     rng = np.random.default_rng(0)
-    tracker = CountingTracker(TrackerConfig(global_iterations=global_iterations), INTRINSICS,
+    tracker = CountingTracker(TrackerConfig(global_iterations=global_iterations, **config), INTRINSICS,
                               operator=NoisyOperator())
     for k in range(FRAMES):
         tracker(float(k), rng.integers(0, 256, (H, W, 3), dtype=np.uint8))
@@ -112,6 +112,17 @@ def test_the_whole_sequence_is_closer_to_the_truth_than_the_window_left_it():
     assert set(tracker.archive.patches) == set(range(FRAMES))
     before, after = _centre_error(window), _centre_error(refined)
     assert after < 0.8 * before, (before, after)  # measured: 0.89 and 0.52 mm
+
+
+def test_the_archive_keeps_the_last_global_frames():
+    full, _ = _track(10)
+    tracker, refined = _track(10, global_frames=20)
+    window = set(tracker.frame_index[: tracker.n].tolist())  # always in the problem
+    kept = set(tracker.archive.patches)
+    # The bound, to within the window (a frame archived after a later one waits for it).
+    assert all(f >= FRAMES - 20 - TrackerConfig().removal_window for f in kept - window)
+    assert len(kept) < FRAMES / 2 and len(tracker.archive.edges()) < 0.6 * len(full.archive.edges())
+    assert not refined.lost.any() and np.isfinite(refined.world_from_cam).all()
 
 
 def test_frames_left_out_follow_the_nearest_refined_frame():
