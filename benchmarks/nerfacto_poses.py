@@ -2,14 +2,14 @@
 one generated room with four sets of poses, and the pose errors beside.
 
     .venv/bin/python benchmarks/nerfacto_poses.py [--seed 40] [--frames 150] [--iterations 500] [--runs 2]
-        [--nerfvo-only] [--process-args="--tracker.global-iterations 10"]
+        [--sets nerfvo aligned truth colmap] [--process-args="--tracker.global-iterations 10"]
 
 The poses: nerfvo-process's (`--frames all`), the same carried into the ground truth's frame by their Sim(3)
 alignment (the same trajectory in another world: what nerfstudio's orientation and scaling of each world does),
-the ground truth, and one COLMAP run's (where it registers every frame). nerfvo's are trained `--runs` times, the
-others once (`--nerfvo-only`: nerfvo's alone; `--process-args`: further arguments of nerfvo-process). Pose errors
-after the Sim(3) alignment: per frame (median and maximum position and rotation error) and
-between consecutive frames (RPE).
+the ground truth, and one COLMAP run's (where it registers every frame); `--sets` picks among them. Each is trained
+`--runs` times (nerfacto on the CPU varies by up to 1.7 dB from run to run on the same dataset); `--process-args`
+passes further arguments to nerfvo-process. Pose errors after the Sim(3) alignment: per frame (median and maximum
+position and rotation error) and between consecutive frames (RPE).
 """
 
 from __future__ import annotations
@@ -43,14 +43,17 @@ def pose_errors(estimate: np.ndarray, gt: np.ndarray) -> str:
             f"{rpe_t:.2f} / {rpe_r:.3f}")
 
 
+SETS = {"nerfvo": "nerfvo", "aligned": "nerfvo, in the truth's frame", "truth": "ground truth", "colmap": "COLMAP"}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=40)
     parser.add_argument("--frames", type=int, default=150)
     parser.add_argument("--iterations", type=int, default=500)
-    parser.add_argument("--runs", type=int, default=2, help="trainings on nerfvo's poses")
+    parser.add_argument("--runs", type=int, default=2, help="trainings on each set of poses")
     parser.add_argument("--cache", type=Path, default=REPO / "data" / "bench")
-    parser.add_argument("--nerfvo-only", action="store_true", help="train on nerfvo's poses alone")
+    parser.add_argument("--sets", nargs="+", default=list(SETS), choices=SETS, help="the sets of poses trained on")
     parser.add_argument("--process-args", default="", help="further arguments of nerfvo-process, one string")
     args = parser.parse_args()
     from benchmarks.colmap_peer import run_colmap
@@ -73,14 +76,14 @@ def main() -> None:
         _, registered, ours = run_process(root, {}, 0, work, tuple(args.process_args.split()))
         if not registered.all():
             raise SystemExit(f"nerfvo-process registered {registered.sum()} of {len(stream)} frames")
-        sets = [("nerfvo" + (f" ({args.process_args})" if args.process_args else ""), ours,
-                 work / "nerfvo-dataset", args.runs)]
-        if not args.nerfvo_only:
-            sets += [("nerfvo, in the truth's frame", ate(ours, gt).alignment.poses(ours), None, 1),
-                     ("ground truth", gt, None, 1)]
+        named = {"nerfvo": ours, "aligned": ate(ours, gt).alignment.poses(ours), "truth": gt}
+        if "colmap" in args.sets:
             colmap_registered, colmap_poses, _ = run_colmap(stream)
             if colmap_registered.all():
-                sets.append(("COLMAP", colmap_poses, None, 1))
+                named["colmap"] = colmap_poses
+        sets = [(SETS[key] + (f" ({args.process_args})" if key == "nerfvo" and args.process_args else ""), named[key],
+                 work / "nerfvo-dataset" if key == "nerfvo" else None, args.runs)
+                for key in args.sets if key in named]
         print("| poses | position error median / max (mm) | rotation median / max (deg) | RPE (mm / deg) "
               "| nerfacto PSNR / SSIM |\n| --- | --- | --- | --- | --- |")
         for number, (name, poses, data, runs) in enumerate(sets):

@@ -79,15 +79,10 @@ def _perturbed(poses: torch.Tensor, seed: int, sigma: float = 0.01) -> tuple[tor
     return se3_exp(torch.randn(poses.shape[0], 6, generator=g, dtype=torch.float64) * sigma) @ poses, g
 
 
-@pytest.mark.parametrize("use_kernels", [True, False], ids=["cpp", "torch"])
-def test_pairwise_step_matches_the_per_edge_reference(use_kernels):
-    """The step built per pose pair (Ji = -Jj Ad), with its per-edge work in C++ or in torch, equals the per-edge
-    reference: random weights, fixed poses and depths, an edge behind its camera (invalid), one with a large residual
-    (robust weight), one beyond 128 px and one not finite (both invalid)."""
-    _skip_without_kernels(use_kernels)
-    from tracker.bundle_adjustment import gauss_newton_step
-    from tracker.bundle_adjustment_reference import gauss_newton_step_reference
-
+def hard_problem() -> tuple[BAProblem, torch.Tensor, torch.Tensor]:
+    """(problem, cam_from_world, inv_depth): 7 frames started off the truth, random weights, fixed poses and depths,
+    an edge behind its camera (invalid), one with a large residual (robust weight), one beyond 128 px and one not
+    finite (both invalid)."""
     K, poses, uv, inv_depth, patch_frame, edge_patch, edge_frame, target = _synthetic_problem(F=7, M=25, seed=3)
     noisy, g = _perturbed(poses, seed=4)
     depth = inv_depth * (1 + 0.1 * torch.randn(len(inv_depth), generator=g, dtype=torch.float64))
@@ -100,7 +95,18 @@ def test_pairwise_step_matches_the_per_edge_reference(use_kernels):
     weight[::7] = 0.0
     pose_free = torch.tensor([False, True, False, True, True, True, True])
     depth_free = torch.rand(len(depth), generator=g) > 0.2
-    problem = BAProblem(K, uv, patch_frame, edge_patch, edge_frame, target, weight, pose_free, depth_free)
+    return BAProblem(K, uv, patch_frame, edge_patch, edge_frame, target, weight, pose_free, depth_free), noisy, depth
+
+
+@pytest.mark.parametrize("use_kernels", [True, False], ids=["cpp", "torch"])
+def test_pairwise_step_matches_the_per_edge_reference(use_kernels):
+    """The step built per pose pair (Ji = -Jj Ad), with its per-edge work in C++ or in torch, equals the per-edge
+    reference on `hard_problem`."""
+    _skip_without_kernels(use_kernels)
+    from tracker.bundle_adjustment import gauss_newton_step
+    from tracker.bundle_adjustment_reference import gauss_newton_step_reference
+
+    problem, noisy, depth = hard_problem()
     for kwargs in ({}, {"lm": 1e-3, "ep": 1e-6, "huber": 1.0}):
         fast = gauss_newton_step(problem, noisy, depth, use_kernels=use_kernels, **kwargs)
         slow = gauss_newton_step_reference(problem, noisy, depth, **kwargs)

@@ -3,13 +3,15 @@ what the archive keeps, and what it buys over the sliding window on the analytic
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
 
 from analytic_scene import INTRINSICS, H, W, ExactOperator, world_from_cam
-from test_bundle_adjustment import _perturbed, _skip_without_kernels, _synthetic_problem
-from tracker.bundle_adjustment import BAProblem, gauss_newton_step
+from test_bundle_adjustment import _skip_without_kernels, hard_problem
+from tracker.bundle_adjustment import gauss_newton_step
 from tracker.config import TrackerConfig
 from tracker.global_refinement import build_problem, follow_refined
 from tracker.lie import se3_exp
@@ -23,9 +25,8 @@ FRAMES = 60
 @pytest.mark.parametrize("terms", ["cpp", "torch", "torch in chunks of 97 edges"])
 @pytest.mark.parametrize("free", ["both", "poses only", "depths only"])
 def test_the_sparse_step_equals_the_dense_one(monkeypatch, terms, free):
-    """The same step as `gauss_newton_step`: random weights, fixed poses and depths, invalid edges (behind the
-    camera, beyond 128 px, not finite), a robust weight; the per-edge terms in C++, in torch in one piece or in
-    chunks."""
+    """The same step as `gauss_newton_step` on `hard_problem` (invalid edges, a robust weight, fixed poses and
+    depths), also with the poses or the depths fixed; the per-edge terms in C++, in torch in one piece or in chunks."""
     import tracker.global_bundle_adjustment as gba
 
     _skip_without_kernels(terms == "cpp")
@@ -35,23 +36,11 @@ def test_the_sparse_step_equals_the_dense_one(monkeypatch, terms, free):
         assert hasattr(load_kernels(), "edge_system") and hasattr(load_kernels(), "schur_blocks")
     if "chunks" in terms:
         monkeypatch.setattr(gba, "EDGE_CHUNK", 97)
-    K, poses, uv, inv_depth, patch_frame, edge_patch, edge_frame, target = _synthetic_problem(F=7, M=25, seed=3)
-    noisy, g = _perturbed(poses, seed=4)
-    depth = inv_depth * (1 + 0.1 * torch.randn(len(inv_depth), generator=g, dtype=torch.float64))
-    depth[0] = -0.5
-    target = target + torch.randn(target.shape, generator=g, dtype=torch.float64)
-    target[3] += 60.0
-    target[5] += 200.0
-    target[6, 0] = float("nan")
-    weight = torch.rand(target.shape, generator=g, dtype=torch.float64)
-    weight[::7] = 0.0
-    pose_free = torch.tensor([False, True, False, True, True, True, True])
-    depth_free = torch.rand(len(depth), generator=g) > 0.2
+    problem, noisy, depth = hard_problem()
     if free == "poses only":
-        depth_free[:] = False
+        problem = replace(problem, depth_free=torch.zeros_like(problem.depth_free))
     if free == "depths only":
-        pose_free[:] = False
-    problem = BAProblem(K, uv, patch_frame, edge_patch, edge_frame, target, weight, pose_free, depth_free)
+        problem = replace(problem, pose_free=torch.zeros_like(problem.pose_free))
     for kwargs in ({}, {"lm": 1e-3, "ep": 1e-6, "huber": 1.0}):
         dense = gauss_newton_step(problem, noisy, depth, **kwargs)
         sparse = gba.sparse_gauss_newton_step(problem, noisy, depth, use_kernels=terms == "cpp", **kwargs)
