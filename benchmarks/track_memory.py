@@ -1,11 +1,13 @@
 """Tracking memory against sequence length: the tracker's resident memory as a long sequence streams in.
 
-    .venv/bin/python benchmarks/track_memory.py [--passes 3] [--every 100]
+    .venv/bin/python benchmarks/track_memory.py [--passes 3] [--every 100] [--global-iterations 10]
 
 The 7-Scenes frames of ../shared/data are played forward, backward, forward ... (`--passes` times, the turn-round
 frame not repeated), read one frame at a time as a camera would deliver them, so that only the tracker's own state
 can grow. Prints the resident memory (RSS, MiB) every `--every` frames and its growth per 1000 frames after the
-first pass (the buffers are preallocated; the trajectory itself grows by a pose and a timestamp a frame).
+first pass (the buffers are preallocated; the trajectory itself grows by a pose and a timestamp a frame), then the
+time and memory of `terminate()`. With `--global-iterations N` the whole-sequence bundle adjustment's archive grows
+until it holds `global_frames` frames.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import argparse
 import resource
 import sys
+import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -45,13 +48,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--passes", type=int, default=3)
     parser.add_argument("--every", type=int, default=100)
+    parser.add_argument("--global-iterations", type=int, default=TrackerConfig.global_iterations,
+                        help="the whole-sequence bundle adjustment's steps (its archive grows to global_frames)")
     args = parser.parse_args()
     if not KITCHEN.is_dir():
         raise SystemExit(f"track_memory: {KITCHEN}: no such folder (the 7-Scenes frames of ../shared/data)")
     load_kernels()
     stream = open_stream(KITCHEN)
     order = ping_pong(len(stream), args.passes)
-    tracker = tracker_for(stream, TrackerConfig())
+    tracker = tracker_for(stream, TrackerConfig(global_iterations=args.global_iterations))
     samples = []
     print("| frames | RSS (MiB) |\n| --- | --- |")
     for count, i in enumerate(order, 1):
@@ -60,7 +65,10 @@ def main() -> None:
         if count % args.every == 0:
             samples.append((count, resident_mib()))
             print(f"| {count} | {samples[-1][1]:.0f} |", flush=True)
+    started = time.perf_counter()
     trajectory, _ = tracker.terminate()
+    print(f"\nterminate(): {time.perf_counter() - started:.1f} s; RSS then {resident_mib():.0f} MiB, peak "
+          f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
     late = [(c, m) for c, m in samples if c > len(stream)]
     if len(late) >= 2:
         (c0, m0), (c1, m1) = late[0], late[-1]

@@ -5,7 +5,8 @@ The window's step builds the pose-depth coupling as a dense (6P, D) matrix, whic
 about 10, D about 2500) and impossible over a sequence (P in the thousands, D = 96 P). Here the coupling is a block
 sparse matrix of (6, 1) blocks, one per (pose, patch) that an edge joins: a patch couples its own frame and the
 frames it was measured in, so the Schur complement is banded in time. Its blocks are summed per patch by the C++
-kernel's `schur_blocks` (else by scipy's block-sparse product), and it is factorised by SuperLU. The sparsity
+kernel's `schur_blocks` (else by scipy's block-sparse product), and it is factorised dense up to 500 frames, as a band
+beyond. The sparsity
 pattern depends on the graph alone and is computed once per problem (`sparse_layout`).
 """
 
@@ -23,7 +24,10 @@ from tracker.projective import MIN_DEPTH
 
 DENSE_SOLVE = 3000
 """Reduced systems up to this size (6 free poses a frame: 500 frames) are solved dense (Cholesky, as the window's),
-larger ones by sparse LU."""
+larger ones by banded Cholesky (`_banded_damped_solve`)."""
+BAND_FRACTION = 0.5
+"""Larger systems whose band (after reordering) is at most this fraction of their size are solved as a band, others
+by sparse LU."""
 EDGE_CHUNK = 200_000
 """Edges whose per-edge terms are formed at once in torch, where the C++ kernel is not built (about 1 kB an edge)."""
 
@@ -130,6 +134,34 @@ def _bsr(blocks: np.ndarray, block_rows: np.ndarray, block_cols: np.ndarray, sha
     return sp.bsr_matrix((blocks, block_cols, indptr), shape=shape, blocksize=blocks.shape[1:])
 
 
+def _banded_damped_solve(S, y: np.ndarray) -> np.ndarray:
+    """S^-1 y for the damped reduced system S (scipy sparse, symmetric): reordered by reverse Cuthill-McKee, then by
+    banded Cholesky (LAPACK's pbsv, O(n b^2)) where the band is at most BAND_FRACTION of the size, else by sparse
+    LU; a least-squares step where S is not positive definite. (A window that keeps old keyframes for hundreds of
+    frames couples them to every frame in between, so the band is not the patch lifetime's: on 2000 slow frames of
+    7-Scenes, 35 % of the system is not zero.)"""
+    import scipy.linalg
+    import scipy.sparse.linalg as spla
+    from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+    n = S.shape[0]
+    S = S.tocsr()
+    order = reverse_cuthill_mckee(S, symmetric_mode=True)
+    coo = S[order][:, order].tocoo()
+    upper = coo.row <= coo.col
+    band = int((coo.col - coo.row)[upper].max(initial=0))
+    try:
+        if band <= BAND_FRACTION * n:
+            ab = np.zeros((band + 1, n))
+            ab[band + coo.row[upper] - coo.col[upper], coo.col[upper]] = coo.data[upper]
+            x = np.empty(n)
+            x[order] = scipy.linalg.solveh_banded(ab, y[order], check_finite=False)
+            return x
+        return spla.splu(S.tocsc()).solve(y)
+    except (np.linalg.LinAlgError, RuntimeError):  # not positive definite, singular: a degenerate graph
+        return spla.lsqr(S, y)[0]
+
+
 def _schur_blocks(scaled: np.ndarray, lay: SparseLayout, use_kernels: bool) -> np.ndarray:
     """(NB, 6, 6): coupling Q coupling^T in the blocks of `lay.block_key`, from `scaled` (NC, 6), the coupling
     blocks times the square root of their patch's Q."""
@@ -156,10 +188,8 @@ def sparse_gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, i
     """One damped Gauss-Newton step, as `gauss_newton_step` (same damping, same robust weights, same clamping of the
     depths), with sparse matrices. Returns the updated (cam_from_world, inv_depth) and the weighted cost before the
     step. `use_kernels`: the per-edge terms and the Schur complement in C++ where the kernel built, else in torch
-    and scipy. `layout`:
-    `sparse_layout(problem, F)`, computed here when not given."""
+    and scipy. `layout`: `sparse_layout(problem, F)`, computed here when not given."""
     import scipy.sparse as sp
-    import scipy.sparse.linalg as spla
 
     F = cam_from_world.shape[0]
     lay = layout if layout is not None else sparse_layout(problem, F)
@@ -203,12 +233,8 @@ def sparse_gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, i
         if 6 * P <= DENSE_SOLVE:
             dx = damped_solve(S.toarray(), y, lm, ep)
         else:
-            S = S.tocsc()
-            S = S + sp.diags(lm * S.diagonal() + ep)
-            try:
-                dx = spla.splu(S.tocsc()).solve(y)
-            except RuntimeError:  # singular (a degenerate graph): a least-squares step
-                dx = spla.lsqr(S, y)[0]
+            S = S.tocsr()
+            dx = _banded_damped_solve(S + sp.diags(lm * S.diagonal() + ep), y)
         new_poses[base.free_poses] = se3_exp(torch.from_numpy(dx.reshape(P, 6))) @ cam_from_world[base.free_poses]
         dd = Q * (gd - Em.T @ dx) if D else None
     else:

@@ -12,8 +12,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
-from tracker.bundle_adjustment import BAProblem, pair_transforms, residual_norms
+from tracker.bundle_adjustment import BAProblem, residual_norms
 from tracker.global_bundle_adjustment import sparse_gauss_newton_step, sparse_layout
+from tracker.lie import inverse
 from tracker.measurement_archive import ArchivedEdges, MeasurementArchive
 from tracker.trajectory import Trajectory
 
@@ -80,8 +81,10 @@ def gate_outliers(glob: GlobalProblem, outlier_px: float) -> GlobalProblem:
         return glob
     F = len(glob.frames)
     src = p.patch_frame[p.edge_patch]
-    r = residual_norms(p.uv[p.edge_patch], glob.inv_depth[p.edge_patch], p.target, p.edge_frame * F + src,
-                       pair_transforms(glob.cam_from_world), p.intrinsics)
+    # One transform per pair of frames that has edges (all F * F pairs would be quadratic in the sequence).
+    used, pair = torch.unique(p.edge_frame * F + src, return_inverse=True)
+    j_from_i = glob.cam_from_world[used // F] @ inverse(glob.cam_from_world[used % F])
+    r = residual_norms(p.uv[p.edge_patch], glob.inv_depth[p.edge_patch], p.target, pair, j_from_i, p.intrinsics)
     keep = r <= outlier_px
     return replace(glob, problem=replace(p, edge_patch=p.edge_patch[keep], edge_frame=p.edge_frame[keep],
                                          target=p.target[keep], weight=p.weight[keep]))

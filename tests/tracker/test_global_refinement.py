@@ -22,11 +22,13 @@ from tracker.trajectory import Trajectory
 FRAMES = 60
 
 
+@pytest.mark.parametrize("solve", ["dense", "banded", "sparse LU"])
 @pytest.mark.parametrize("terms", ["cpp", "torch", "torch in chunks of 97 edges"])
 @pytest.mark.parametrize("free", ["both", "poses only", "depths only"])
-def test_the_sparse_step_equals_the_dense_one(monkeypatch, terms, free):
+def test_the_sparse_step_equals_the_dense_one(monkeypatch, terms, free, solve):
     """The same step as `gauss_newton_step` on `hard_problem` (invalid edges, a robust weight, fixed poses and
-    depths), also with the poses or the depths fixed; the per-edge terms in C++, in torch in one piece or in chunks."""
+    depths), also with the poses or the depths fixed; the per-edge terms in C++, in torch in one piece or in chunks;
+    the reduced system solved dense, as a band or by sparse LU."""
     import tracker.global_bundle_adjustment as gba
 
     _skip_without_kernels(terms == "cpp")
@@ -36,6 +38,9 @@ def test_the_sparse_step_equals_the_dense_one(monkeypatch, terms, free):
         assert hasattr(load_kernels(), "edge_system") and hasattr(load_kernels(), "schur_blocks")
     if "chunks" in terms:
         monkeypatch.setattr(gba, "EDGE_CHUNK", 97)
+    if solve != "dense":
+        monkeypatch.setattr(gba, "DENSE_SOLVE", 0)
+        monkeypatch.setattr(gba, "BAND_FRACTION", 1.0 if solve == "banded" else 0.0)
     problem, noisy, depth = hard_problem()
     if free == "poses only":
         problem = replace(problem, depth_free=torch.zeros_like(problem.depth_free))
