@@ -169,6 +169,15 @@ def _edge_system(problem: BAProblem, pair: torch.Tensor, pair_j_from_i: torch.Te
     return Hjj, gj, ei_e, ej_e, C_e, gd_e, cost
 
 
+def pair_blocks(AdT: torch.Tensor, Hjj: torch.Tensor, gj: torch.Tensor):
+    """Per pose pair, the frame-i terms from the frame-j ones (AdT (NP, 6, 6), Hjj (NP, 6, 6), gj (NP, 6)): with
+    Ji = -Jj Ad (Ad = Ad(j_from_i)), Hii = Ad^T Hjj Ad, Hij = -Ad^T Hjj, gi = -Ad^T gj. Returns (Hii, Hij, gi)."""
+    Hij = -(AdT @ Hjj)
+    Hii = -(Hij @ AdT.transpose(1, 2))
+    gi = -(AdT @ gj[..., None])[..., 0]
+    return Hii, Hij, gi
+
+
 @dataclass(frozen=True)
 class SystemLayout:
     """Where each term of a step lands in the reduced system: the index work that depends only on the problem's
@@ -248,10 +257,7 @@ def gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, inv_dept
                                            gd, lm, ep)
         return new_poses, new_depth, cost
     Hjj, gj, ei_e, ej_e, C_e, gd_e, cost = _edge_system(problem, pair, pair_j_from_i, AdT, inv_depth, huber)
-    # Per pose pair: with Ji = -Jj Ad (Ad = Ad(j_from_i)), Hii = Ad^T Hjj Ad, Hij = -Ad^T Hjj, gi = -Ad^T gj.
-    Hij = -(AdT @ Hjj)
-    Hii = -(Hij @ AdT.transpose(1, 2))
-    gi = -(AdT @ gj[..., None])[..., 0]
+    Hii, Hij, gi = pair_blocks(AdT, Hjj, gj)
 
     mi, mj, both = lay.mi, lay.mj, lay.both
     B = torch.zeros(P * P, 6, 6, dtype=dtype)

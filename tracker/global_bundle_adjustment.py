@@ -17,7 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from tracker.bundle_adjustment import BAProblem, SystemLayout, _edge_system, damped_solve, system_layout, variables
+from tracker.bundle_adjustment import (BAProblem, SystemLayout, _edge_system, damped_solve, pair_blocks, system_layout,
+                                       variables)
 from tracker.lie import adjoint, inverse, se3_exp
 from tracker.native_kernels import load_kernels
 from tracker.projective import MIN_DEPTH
@@ -197,10 +198,7 @@ def sparse_gauss_newton_step(problem: BAProblem, cam_from_world: torch.Tensor, i
     pair_j_from_i = cam_from_world[base.pair_j] @ inverse(cam_from_world[base.pair_i])  # (NP, 4, 4)
     AdT = adjoint(pair_j_from_i).transpose(1, 2)  # (NP, 6, 6)
     Hjj, gj, ei, ej, C_e, gd_e, cost = _edge_terms(problem, base, pair_j_from_i, AdT, inv_depth, huber, use_kernels)
-    # Per pose pair, with Ji = -Jj Ad: Hii = Ad^T Hjj Ad, Hij = -Ad^T Hjj, gi = -Ad^T gj.
-    Hij = -(AdT @ Hjj)
-    Hii = -(Hij @ AdT.transpose(1, 2))
-    gi = -(AdT @ gj[..., None])[..., 0]
+    Hii, Hij, gi = pair_blocks(AdT, Hjj, gj)
     Hii, Hjj, Hij, gi, gj, ei, ej, C_e, gd_e = (t.numpy() for t in (Hii, Hjj, Hij, gi, gj, ei, ej, C_e, gd_e))
     vi, vj = base.pair_vi.numpy(), base.pair_vj.numpy()
     mi, mj, both = vi >= 0, vj >= 0, (vi >= 0) & (vj >= 0)

@@ -62,7 +62,3 @@ class MeasurementArchive:
         src, patch, dst, target, weight = (np.concatenate(x) for x in zip(*self._edges))
         return ArchivedEdges(src.astype(np.int64), patch.astype(np.int64), dst.astype(np.int64),
                              target.astype(np.float64), weight.astype(np.float64))
-
-    def nbytes(self) -> int:
-        return (sum(a.nbytes for chunk in self._edges for a in chunk)
-                + sum(uv.nbytes + d.nbytes for uv, d in self.patches.values()))
