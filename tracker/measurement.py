@@ -7,8 +7,10 @@ from __future__ import annotations
 from typing import Optional
 
 import numpy as np
+import torch
 
 from tracker.lie import inverse
+from tracker.pose_only import homogeneous_points, place_pose
 from tracker.projective import apply_homography, reproject_pairs
 
 
@@ -41,10 +43,11 @@ class EdgeMeasurement:
         first_edge = self.num_edges
         good, guess = self._measure(forward[-1:])
         H = self._guess_correction(first_edge, guess[0])
-        self.guided_frames[0 if H is not None else 1] += 1
-        return good + self._measure(forward[:-1], correction=H)[0] + self._measure(backward)[0]
+        guided = H is not None or (self.config.klt_pose_guided_share > 0 and self._guess_pose(first_edge))
+        self.guided_frames[0 if guided else 1] += 1
+        return good + self._measure(forward[:-1], correction=H, guided=guided)[0] + self._measure(backward)[0]
 
-    def _measure(self, pairs: list[tuple[int, int]], correction: Optional[np.ndarray] = None
+    def _measure(self, pairs: list[tuple[int, int]], correction: Optional[np.ndarray] = None, guided: bool = False
                  ) -> tuple[int, np.ndarray]:
         """Runs the operator on `pairs` (source slot, target slot) and appends their edges; returns how many got
         weight and the reprojections (P, M, 2) it started from. `correction`: a homography applied to the
@@ -52,8 +55,8 @@ class EdgeMeasurement:
         if not pairs:
             return 0, np.zeros((0, self.config.patches_per_frame, 2))
         guess = self._reprojections(pairs)  # (P, M, 2)
-        guided = correction is not None
-        if guided:
+        guided = guided or correction is not None
+        if correction is not None:
             guess = apply_homography(correction, guess)
         src, dst = np.array(pairs).T
         hint = {"guided": True} if guided else {}  # (operators without the hint are called as before)
@@ -89,6 +92,35 @@ class EdgeMeasurement:
             return None
         residual = np.linalg.norm(apply_homography(H, src) - dst, axis=-1)
         return H if np.percentile(residual, 90) <= self.config.klt_guided_fit_px else None
+
+    def _guess_pose(self, first_edge: int) -> bool:
+        """Where the homography does not fit (parallax): the new frame placed from the newest pair's weighted matches
+        (its edges stored from `first_edge` on; `pose_only.place_pose`), kept where it brings `klt_pose_guided_share`
+        of them within `klt_guided_fit_px` of their reprojections; the older pairs' reprojections then start from
+        it. Whether it was kept."""
+        M, n = self.config.patches_per_frame, self.n
+        use = first_edge + np.flatnonzero(self.edge_weight[first_edge : first_edge + M, 0] > 0)
+        if len(use) < 12:
+            return False
+        intrinsics = self.intrinsics.numpy()
+        source = n - 2
+        patch = self.edge_patch[use]
+        points = homogeneous_points(np.repeat(inverse(self.cam_from_world[source : source + 1]).numpy(), len(use), 0),
+                                    self.uv.numpy()[source, patch], self.inv_depth.numpy()[source, patch], intrinsics)
+        pose = place_pose(self.cam_from_world[n - 1].numpy(), points, self.edge_target[use], self.edge_weight[use],
+                          intrinsics, self.config.newest_pose_iterations, self.config.huber_px,
+                          ep=self.config.pose_damping)
+        if not np.isfinite(pose).all():
+            return False
+        P = points @ pose[:3].T
+        fx, fy, cx, cy = intrinsics
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = np.stack([fx * P[:, 0] / P[:, 2] + cx, fy * P[:, 1] / P[:, 2] + cy], -1)
+            residual = np.linalg.norm(uv - self.edge_target[use], axis=-1)
+        if not np.mean(residual <= self.config.klt_guided_fit_px) >= self.config.klt_pose_guided_share:
+            return False
+        self.cam_from_world[n - 1] = torch.from_numpy(pose)
+        return True
 
     def _remove_edges(self, keep: np.ndarray) -> None:
         """Keeps the edges where `keep` (num_edges,) is True; the others go to the archive where there is one."""

@@ -74,7 +74,7 @@ class ExactOperator(KLTOperator):
         self.frames += 1
         return frame
 
-    def correct(self, sources, targets, uv_source, uv_reprojected):
+    def correct(self, sources, targets, uv_source, uv_reprojected, guided=False):
         delta, weight = np.zeros_like(uv_source), np.zeros_like(uv_source)
         for p, (a, b) in enumerate(zip(sources, targets)):
             origins, directions, _ = _rays(uv_source[p], world_from_cam(a.index))

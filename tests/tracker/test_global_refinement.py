@@ -72,8 +72,8 @@ class CountingTracker(Tracker):
 
     weighted = 0
 
-    def _measure(self, pairs, correction=None):
-        good, guess = super()._measure(pairs, correction)
+    def _measure(self, pairs, correction=None, guided=False):
+        good, guess = super()._measure(pairs, correction, guided)
         self.weighted += good
         return good, guess
 

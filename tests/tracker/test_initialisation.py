@@ -41,7 +41,7 @@ class GroundTruthOperator(ExactOperator):
         self.poses = stream.gt_poses()
         self.depths = [stream.gt_depth(i) for i in range(len(stream))]
 
-    def correct(self, sources, targets, uv_source, uv_reprojected):
+    def correct(self, sources, targets, uv_source, uv_reprojected, guided=False):
         delta, weight = np.zeros_like(uv_source), np.zeros_like(uv_source)
         fx, fy, cx, cy = self.intrinsics[:4]
         for p, (a, b) in enumerate(zip(sources, targets)):

@@ -20,7 +20,7 @@ class OperatorWithOutliers(ExactOperator):
     """Exact correspondences, except one edge in 12 (by patch, source and target frame), matched 12 px off to the
     right (as Lucas-Kanade locked onto the wrong one of two similar spots), with weight 1."""
 
-    def correct(self, sources, targets, uv_source, uv_reprojected):
+    def correct(self, sources, targets, uv_source, uv_reprojected, guided=False):
         delta, weight = super().correct(sources, targets, uv_source, uv_reprojected)
         for p, (source, target) in enumerate(zip(sources, targets)):
             wrong = (np.arange(delta.shape[1]) + source.index + 5 * target.index) % 12 == 0

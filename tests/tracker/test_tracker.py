@@ -238,6 +238,41 @@ def test_the_guided_homography_is_kept_only_where_it_fits(sequence):
     assert tracker._guess_correction(0, guess) is None
 
 
+def test_the_guiding_pose_is_placed_from_the_newest_pair_and_kept_only_where_it_fits():
+    """`_guess_pose` moves the new frame to the pose that its matches with the previous frame give (a translation
+    with parallax, which no homography explains) and keeps it where `klt_pose_guided_share` of the matches lie
+    within `klt_guided_fit_px`; with matches off by a few pixels the pose stays where the motion model put it."""
+    import torch
+
+    from tracker.lie import inverse
+
+    tracker = Tracker(TrackerConfig(), [200.0, 200.0, 160.0, 120.0])
+    M = tracker.config.patches_per_frame
+    rng = np.random.default_rng(0)
+    tracker.n = 2
+    tracker.uv[0] = torch.from_numpy(rng.uniform([10, 10], [310, 230], (M, 2)))
+    tracker.inv_depth[0] = torch.from_numpy(rng.uniform(0.2, 1.0, M))  # depths 1-5: parallax
+    true_pose = np.eye(4)
+    true_pose[:3, 3] = [0.05, -0.02, -0.15]  # cam_from_world of the new frame: forward and sideways
+    tracker.cam_from_world[1] = torch.eye(4, dtype=torch.float64)  # the motion model's guess: no motion
+    fx, fy, cx, cy = 200.0, 200.0, 160.0, 120.0
+    uv0, d = tracker.uv[0].numpy(), tracker.inv_depth[0].numpy()
+    point = np.stack([(uv0[:, 0] - cx) / fx / d, (uv0[:, 1] - cy) / fy / d, 1 / d], -1)
+    in_new = point @ true_pose[:3, :3].T + true_pose[:3, 3]
+    matches = np.stack([fx * in_new[:, 0] / in_new[:, 2] + cx, fy * in_new[:, 1] / in_new[:, 2] + cy], -1)
+    tracker.edge_patch[:M] = np.arange(M)
+    tracker.edge_weight[:M] = 1.0
+    tracker.edge_target[:M] = matches + rng.normal(0, 0.1, (M, 2))
+    tracker.config = TrackerConfig(newest_pose_iterations=5)
+    assert tracker._guess_pose(0)
+    placed = inverse(tracker.cam_from_world[1:2])[0].numpy()
+    np.testing.assert_allclose(placed[:3, 3], np.linalg.inv(true_pose)[:3, 3], atol=3e-3)
+    tracker.cam_from_world[1] = torch.eye(4, dtype=torch.float64)
+    tracker.edge_target[:M] = matches + rng.normal(0, 4.0, (M, 2))
+    assert not tracker._guess_pose(0)
+    np.testing.assert_array_equal(tracker.cam_from_world[1].numpy(), np.eye(4))
+
+
 def test_a_fast_camera_is_placed_from_its_correspondences_before_the_outlier_gate(tmp_path):
     """At twice the default room's motion (about 1 degree and 14 mm a frame), the motion model's prediction lies
     several pixels off: gated from there, the new frame's edges all fall out and the trajectory drifts; placed first
