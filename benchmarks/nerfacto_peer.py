@@ -5,6 +5,8 @@ On a CPU it runs shrunk (the sizes of nerfvo's `cpu` profile: 8 levels, a 2^15 t
 nerfstudio's camera optimizer off, so that the poses are used as they are. nerfacto builds LPIPS, whose AlexNet
 weights torchvision would download; where they are not on the machine, random ones are made in a private TORCH_HOME
 and LPIPS is not reported. nerfstudio's `ns-eval` scores the held-out frames (every tenth, nerfstudio's split).
+Both run through `benchmarks/nerfacto_train.py`, which samples the rays in the trainer's process: a training is
+reproducible from its seed.
 """
 
 from __future__ import annotations
@@ -17,7 +19,6 @@ import time
 from pathlib import Path
 from typing import Optional
 
-BIN = Path(sys.executable).parent
 CPU_ARGS = [
     "--machine.device-type", "cpu", "--mixed-precision", "False", "--pipeline.datamanager.images-on-gpu", "False",
     "--pipeline.datamanager.train-num-rays-per-batch", "1024", "--pipeline.model.num-levels", "8",
@@ -44,14 +45,18 @@ def _torch_home(work: Path) -> Optional[Path]:
     return home
 
 
-def train_and_score(dataset: Path, iterations: int, work: Path, cpu: bool = True) -> dict:
-    """{'psnr', 'ssim', 'lpips' (None with random weights), 'train_seconds'} of nerfacto on `dataset`."""
+def train_and_score(dataset: Path, iterations: int, work: Path, cpu: bool = True, seed: int = 42) -> dict:
+    """{'psnr', 'ssim', 'lpips' (None with random weights), 'train_seconds'} of nerfacto on `dataset`, trained with
+    nerfstudio's seed `seed` (its default 42) through `benchmarks/nerfacto_train.py`: the same seed, dataset and
+    arguments give the same scores."""
     work.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ)
     home = _torch_home(work)
     if home is not None:
         env["TORCH_HOME"] = str(home)
-    command = [str(BIN / "ns-train"), "nerfacto", "--data", str(dataset), "--output-dir", str(work / "runs"),
+    script = str(Path(__file__).with_name("nerfacto_train.py"))
+    command = [sys.executable, script, "train", "--data", str(dataset),
+               "--machine.seed", str(seed), "--output-dir", str(work / "runs"),
                "--experiment-name", "peer", "--timestamp", "run", "--max-num-iterations", str(iterations),
                "--steps-per-eval-batch", str(10 * iterations), "--steps-per-eval-image", str(10 * iterations),
                "--steps-per-eval-all-images", str(10 * iterations), "--vis", "tensorboard",
@@ -63,7 +68,7 @@ def train_and_score(dataset: Path, iterations: int, work: Path, cpu: bool = True
         raise RuntimeError(f"nerfacto failed on {dataset}: {result.stderr[-2000:]}")
     config = work / "runs" / "peer" / "nerfacto" / "run" / "config.yml"
     scores = work / "eval.json"
-    result = subprocess.run([str(BIN / "ns-eval"), "--load-config", str(config), "--output-path", str(scores)],
+    result = subprocess.run([sys.executable, script, "eval", "--load-config", str(config), "--output-path", str(scores)],
                             env=env, capture_output=True, text=True)
     if result.returncode != 0:
         raise RuntimeError(f"ns-eval failed on {config}: {result.stderr[-2000:]}")

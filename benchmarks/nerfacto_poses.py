@@ -7,7 +7,8 @@ one generated room with four sets of poses, and the pose errors beside.
 The poses: nerfvo-process's (`--frames all`), the same carried into the ground truth's frame by their Sim(3)
 alignment (the same trajectory in another world: what nerfstudio's orientation and scaling of each world does),
 the ground truth, and one COLMAP run's (where it registers every frame); `--sets` picks among them. Each is trained
-`--runs` times (nerfacto on the CPU varies by up to 1.7 dB from run to run on the same dataset); `--process-args`
+`--runs` times, with nerfstudio's seeds `--first-seed`, `--first-seed` + 1, ... for every set (a training is
+reproducible, `benchmarks/nerfacto_train.py`; one seed's PSNR differs from another's by up to 1.7 dB); `--process-args`
 passes further arguments to nerfvo-process. Pose errors after the Sim(3) alignment: per frame (median and maximum
 position and rotation error) and between consecutive frames (RPE).
 """
@@ -51,7 +52,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=40)
     parser.add_argument("--frames", type=int, default=150)
     parser.add_argument("--iterations", type=int, default=500)
-    parser.add_argument("--runs", type=int, default=2, help="trainings on each set of poses")
+    parser.add_argument("--runs", type=int, default=2, help="trainings on each set of poses, one seed each")
+    parser.add_argument("--first-seed", type=int, default=42, help="nerfstudio's seed of the first training; the "
+                        "next ones count up (every set is trained with the same seeds)")
     parser.add_argument("--cache", type=Path, default=REPO / "data" / "bench")
     parser.add_argument("--sets", nargs="+", default=list(SETS), choices=SETS, help="the sets of poses trained on")
     parser.add_argument("--process-args", default="", help="further arguments of nerfvo-process, one string")
@@ -85,11 +88,13 @@ def main() -> None:
                  work / "nerfvo-dataset" if key == "nerfvo" else None, args.runs)
                 for key in args.sets if key in named]
         print("| poses | position error median / max (mm) | rotation median / max (deg) | RPE (mm / deg) "
-              "| nerfacto PSNR / SSIM |\n| --- | --- | --- | --- | --- |")
+              "| nerfacto PSNR / SSIM, one training a seed | mean PSNR |\n| --- | --- | --- | --- | --- | --- |")
         for number, (name, poses, data, runs) in enumerate(sets):
             data = data or dataset(f"set{number}", poses)
-            scores = [train_and_score(data, args.iterations, work / f"nerfacto-{number}-{run}") for run in range(runs)]
+            scores = [train_and_score(data, args.iterations, work / f"nerfacto-{number}-{run}", seed=seed)
+                      for run, seed in enumerate(range(args.first_seed, args.first_seed + runs))]
             cells = ", ".join(f"{s['psnr']:.2f} / {s['ssim']:.3f}" for s in scores)
+            cells += f" | {np.mean([s['psnr'] for s in scores]):.2f}"
             errors = pose_errors(poses, gt) if name != "ground truth" else "0 | 0 | 0"
             print(f"| {name} | {errors} | {cells} |", flush=True)
 
