@@ -67,9 +67,9 @@ class TrackerConfig:
     homography, with this many pyramid levels; None: every pair with the full pyramid."""
     klt_guided_fit_px: float = 1.0
     """The guided homography is used where it fits 90 % of the newest pair's weighted matches within this (pixels)."""
-    klt_pose_guided_share: float = 0.75
-    """Where the homography does not fit (parallax), the new frame's pose placed from the newest pair's matches guides
-    the older pairs if it brings this share of them within `klt_guided_fit_px`; 0: those frames unguided."""
+    klt_pose_guided_share: float = 0.0
+    """> 0: where the homography does not fit (parallax), the new frame's pose placed from the newest pair's matches
+    guides the older pairs if it brings this share of them within `klt_guided_fit_px` (0.75 suits streets); 0: off."""
     klt_smooth_sigma: float = 1.0
     """Lucas-Kanade and patch selection see each grey frame blurred by a Gaussian of this many pixels at the tracking
     size (the brightness fit sees it unblurred); 0: the grey frame as it is."""

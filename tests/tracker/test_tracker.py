@@ -241,7 +241,8 @@ def test_the_guided_homography_is_kept_only_where_it_fits(sequence):
 def test_the_guiding_pose_is_placed_from_the_newest_pair_and_kept_only_where_it_fits():
     """`_guess_pose` moves the new frame to the pose that its matches with the previous frame give (a translation
     with parallax, which no homography explains) and keeps it where `klt_pose_guided_share` of the matches lie
-    within `klt_guided_fit_px`; with matches off by a few pixels the pose stays where the motion model put it."""
+    within `klt_guided_fit_px` (an option, off by default); with matches off by a few pixels the pose stays where the
+    motion model put it."""
     import torch
 
     from tracker.lie import inverse
@@ -263,7 +264,7 @@ def test_the_guiding_pose_is_placed_from_the_newest_pair_and_kept_only_where_it_
     tracker.edge_patch[:M] = np.arange(M)
     tracker.edge_weight[:M] = 1.0
     tracker.edge_target[:M] = matches + rng.normal(0, 0.1, (M, 2))
-    tracker.config = TrackerConfig(newest_pose_iterations=5)
+    tracker.config = TrackerConfig(newest_pose_iterations=5, klt_pose_guided_share=0.75)
     assert tracker._guess_pose(0)
     placed = inverse(tracker.cam_from_world[1:2])[0].numpy()
     np.testing.assert_allclose(placed[:3, 3], np.linalg.inv(true_pose)[:3, 3], atol=3e-3)
