@@ -10,7 +10,6 @@ import numpy as np
 import torch
 
 from tracker.lie import inverse
-from tracker.pose_only import homogeneous_points, place_pose
 from tracker.projective import apply_homography, reproject_pairs
 
 
@@ -102,21 +101,14 @@ class EdgeMeasurement:
         use = first_edge + np.flatnonzero(self.edge_weight[first_edge : first_edge + M, 0] > 0)
         if len(use) < 12:
             return False
-        intrinsics = self.intrinsics.numpy()
-        source = n - 2
-        patch = self.edge_patch[use]
-        points = homogeneous_points(np.repeat(inverse(self.cam_from_world[source : source + 1]).numpy(), len(use), 0),
-                                    self.uv.numpy()[source, patch], self.inv_depth.numpy()[source, patch], intrinsics)
-        pose = place_pose(self.cam_from_world[n - 1].numpy(), points, self.edge_target[use], self.edge_weight[use],
-                          intrinsics, self.config.newest_pose_iterations, self.config.huber_px,
-                          ep=self.config.pose_damping)
+        pose = self._newest_placed_from(use, self.config.newest_pose_iterations)
         if not np.isfinite(pose).all():
             return False
-        P = points @ pose[:3].T
-        fx, fy, cx, cy = intrinsics
-        with np.errstate(divide="ignore", invalid="ignore"):
-            uv = np.stack([fx * P[:, 0] / P[:, 2] + cx, fy * P[:, 1] / P[:, 2] + cy], -1)
-            residual = np.linalg.norm(uv - self.edge_target[use], axis=-1)
+        source, patch = n - 2, self.edge_patch[use]
+        j_from_i = pose @ inverse(self.cam_from_world[source : source + 1]).numpy()  # (1, 4, 4)
+        uv = reproject_pairs(j_from_i, self.uv.numpy()[source, patch][None],
+                             self.inv_depth.numpy()[source, patch][None], self.intrinsics.numpy())[0]
+        residual = np.linalg.norm(uv - self.edge_target[use], axis=-1)
         if not np.mean(residual <= self.config.klt_guided_fit_px) >= self.config.klt_pose_guided_share:
             return False
         self.cam_from_world[n - 1] = torch.from_numpy(pose)

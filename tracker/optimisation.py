@@ -82,15 +82,21 @@ class WindowOptimisation:
                              & (self.edge_weight[:e, 0] > 0))
         if len(use) < 6:
             return
+        pose = self._newest_placed_from(use, iterations)
+        if np.isfinite(pose).all():
+            self.cam_from_world[n - 1] = torch.from_numpy(pose)
+
+    def _newest_placed_from(self, use: np.ndarray, iterations: int) -> np.ndarray:
+        """cam_from_world (4, 4) of the newest frame after `iterations` steps of `pose_only.place_pose` from the edges
+        `use` (indices into the edge buffers, all into the newest frame), started from its current pose."""
+        n = self.n
         src, patch = np.searchsorted(self.frame_index[:n], self.edge_src[use]), self.edge_patch[use]
         world_from_cam = inverse(self.cam_from_world[:n]).numpy()
         intrinsics = self.intrinsics.numpy()
         points = homogeneous_points(world_from_cam[src], self.uv.numpy()[src, patch],
                                     self.inv_depth.numpy()[src, patch], intrinsics)
-        pose = place_pose(self.cam_from_world[n - 1].numpy(), points, self.edge_target[use], self.edge_weight[use],
+        return place_pose(self.cam_from_world[n - 1].numpy(), points, self.edge_target[use], self.edge_weight[use],
                           intrinsics, iterations, self.config.huber_px, ep=self.config.pose_damping)
-        if np.isfinite(pose).all():
-            self.cam_from_world[n - 1] = torch.from_numpy(pose)
 
     def _step_is_sane(self, previous: torch.Tensor) -> bool:
         """Rejects a bundle adjustment result that moved an old (well-constrained) pose wildly."""

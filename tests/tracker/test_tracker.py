@@ -261,6 +261,8 @@ def test_the_guiding_pose_is_placed_from_the_newest_pair_and_kept_only_where_it_
     point = np.stack([(uv0[:, 0] - cx) / fx / d, (uv0[:, 1] - cy) / fy / d, 1 / d], -1)
     in_new = point @ true_pose[:3, :3].T + true_pose[:3, 3]
     matches = np.stack([fx * in_new[:, 0] / in_new[:, 2] + cx, fy * in_new[:, 1] / in_new[:, 2] + cy], -1)
+    tracker.frame_index[:2] = [0, 1]
+    tracker.edge_src[:M], tracker.edge_dst[:M] = 0, 1  # the newest pair: frame 0's patches seen in frame 1
     tracker.edge_patch[:M] = np.arange(M)
     tracker.edge_weight[:M] = 1.0
     tracker.edge_target[:M] = matches + rng.normal(0, 0.1, (M, 2))
