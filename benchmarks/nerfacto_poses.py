@@ -2,7 +2,8 @@
 one generated room with four sets of poses, and the pose errors beside.
 
     .venv/bin/python benchmarks/nerfacto_poses.py [--seed 40] [--frames 150] [--iterations 500] [--runs 2]
-        [--sets nerfvo aligned truth colmap] [--process-args="--tracker.global-iterations 10"]
+        [--sets nerfvo aligned truth colmap] [--process-args="--orientation tracker"]
+        [--data ../shared/data/7scenes-redkitchen-0000-0399 --stride 2 --resize 320 240]
 
 The poses: nerfvo-process's (`--frames all`), the same carried into the ground truth's frame by their Sim(3)
 alignment (the same trajectory in another world: what nerfstudio's orientation and scaling of each world does),
@@ -56,6 +57,10 @@ def main() -> None:
     parser.add_argument("--first-seed", type=int, default=42, help="nerfstudio's seed of the first training; the "
                         "next ones count up (every set is trained with the same seeds)")
     parser.add_argument("--cache", type=Path, default=REPO / "data" / "bench")
+    parser.add_argument("--data", type=Path, default=None, help="a sequence with ground truth (e.g. the 7-Scenes "
+                        "frames of ../shared/data) in place of the generated room of --seed")
+    parser.add_argument("--stride", type=int, default=1, help="every N-th frame of --data")
+    parser.add_argument("--resize", type=int, nargs=2, default=None, metavar=("W", "H"), help="--data read at W x H")
     parser.add_argument("--sets", nargs="+", default=list(SETS), choices=SETS, help="the sets of poses trained on")
     parser.add_argument("--process-args", default="", help="further arguments of nerfvo-process, one string")
     args = parser.parse_args()
@@ -63,10 +68,15 @@ def main() -> None:
     from benchmarks.nerfacto_peer import train_and_score
     from nerfvo_method.dataset_export import DatasetFrame, write_dataset
 
-    root = args.cache / f"synthetic-seed{args.seed}-{args.frames}"
-    if not (root / "traj.txt").is_file():
-        generate_sequence(root, args.frames, 320, 240, args.seed)
-    stream = open_stream(root)
+    selection = {}
+    if args.data is not None:
+        root = args.data
+        selection = {"stride": args.stride, **({"resize": tuple(args.resize)} if args.resize else {})}
+    else:
+        root = args.cache / f"synthetic-seed{args.seed}-{args.frames}"
+        if not (root / "traj.txt").is_file():
+            generate_sequence(root, args.frames, 320, 240, args.seed)
+    stream = open_stream(root, **selection)
     gt, intr = stream.gt_poses(), stream.intrinsics
     with tempfile.TemporaryDirectory() as work:
         work = Path(work)
@@ -76,7 +86,7 @@ def main() -> None:
                       for i in range(len(stream)))
             return write_dataset(work / name, (intr.fx, intr.fy, intr.cx, intr.cy), frames, []).parent
 
-        _, registered, ours = run_process(root, {}, 0, work, tuple(args.process_args.split()))
+        _, registered, ours = run_process(root, selection, 0, work, tuple(args.process_args.split()))
         if not registered.all():
             raise SystemExit(f"nerfvo-process registered {registered.sum()} of {len(stream)} frames")
         named = {"nerfvo": ours, "aligned": ate(ours, gt).alignment.poses(ours), "truth": gt}

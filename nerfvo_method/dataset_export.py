@@ -3,8 +3,9 @@ nerfstudio method trains from nerfvo's poses (`ns-train nerfacto --data OUT`).
 
     OUT/transforms.json        PINHOLE intrinsics, one frame per keyframe (or per tracked frame): file_path,
                                transform_matrix (camera-to-world, nerfstudio's OpenGL axes, the tracker's world and
-                               scale), depth_file_path where every frame has a dense prior; applied_transform
-                               (identity: the tracker's world is kept); ply_file_path
+                               scale, turned to the scene's planes: manhattan.py), depth_file_path where every
+                               frame has a dense prior; applied_transform (that turn: dataset world from the
+                               tracker's), orientation_override "none" (nerfstudio keeps the turn); ply_file_path
     OUT/images/frame_NNNNNN.png  the images (NNNNNN: the stream position); images_2/, images_4/ at 1/2 and 1/4 size
     OUT/depth/frame_NNNNNN.png   the dense prior's z-depth, uint16 in thousandths of the tracker's unit; depths_2/,
                                depths_4/ subsampled
@@ -17,7 +18,7 @@ import json
 import logging
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Iterable, Iterator, Literal, Optional, Sequence
 
@@ -26,6 +27,7 @@ import numpy as np
 import tyro
 
 from nerfvo_method.conventions import opencv_to_nerfstudio
+from nerfvo_method.manhattan import ManhattanFrame, cameras_up, cloud_normals, keyframe_normals, manhattan_frame
 from nerfvo_method.frontend.keyframe_files import read_keyframes, read_pose_table
 from tracker.trajectory_io import read_lost_timestamps, read_tum
 
@@ -40,6 +42,10 @@ IMAGE_FOLDERS = ("images", *(f"images_{f}" for f in DOWNSCALES))
 """The image folders at factors 1, *DOWNSCALES (nerfstudio reads images_F/ for --downscale-factor F)."""
 DEPTH_FOLDERS = ("depth", *(f"depths_{f}" for f in DOWNSCALES))
 """The depth folders at the same factors (depths_F/: nerfstudio's name for the downscaled depth)."""
+Orientation = Literal["planes", "tracker"]
+"""The dataset's world: the tracker's turned to the scene's dominant planes (manhattan.py), or the tracker's."""
+MIN_CLOUD_POINTS = 50
+"""The patches, at least, whose cloud's normals orient a dataset that has no dense priors."""
 FRAME_FILES = "frame_[0-9][0-9][0-9][0-9][0-9][0-9].png"
 """The glob of the frame files `_write_frame` names (frame_NNNNNN.png, NNNNNN the stream position)."""
 
@@ -78,6 +84,8 @@ class ExportDatasetArgs:
     """'refined': the poses after the joint pose optimisation (the last checkpoint's); 'tracking': the tracker's."""
     frames: str = "keyframes"
     """'keyframes' (with their depth priors), 'all' tracked frames, or 'every-N' (every N-th tracked frame)."""
+    orientation: Orientation = "planes"
+    """'planes': the world turned so that the floor is level and the walls face the axes; 'tracker': kept as tracked."""
 
 
 def patch_points(keyframe) -> tuple[np.ndarray, np.ndarray]:
@@ -158,13 +166,18 @@ def _write_frame(out: Path, frame: DatasetFrame) -> dict:
     return entry
 
 
-def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[DatasetFrame], keyframes: list) -> Path:
+def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[DatasetFrame], keyframes: list,
+                  turn: Optional[ManhattanFrame] = None) -> Path:
     """Writes `frames` (images, depth where each has it, poses), PINHOLE intrinsics (fx, fy, cx, cy, OpenCV pixel
-    centres) and the keyframes' patches (none: no point cloud) as a nerfstudio dataset in `out`; returns the path of
-    transforms.json."""
+    centres) and the keyframes' patches (none: no point cloud) as a nerfstudio dataset in `out`, its world turned by
+    `turn` (None: the frames' world); returns the path of transforms.json."""
     import importlib
 
     out = Path(out)
+    dataset_from_world = np.eye(4)
+    if turn is not None:
+        dataset_from_world[:3, :3] = turn.rotation
+        frames = (replace(f, world_from_cam=dataset_from_world @ f.world_from_cam) for f in frames)
     fx, fy, cx, cy = (float(v) for v in intrinsics[:4])
     for folder in IMAGE_FOLDERS:
         (out / folder).mkdir(parents=True, exist_ok=True)
@@ -184,7 +197,8 @@ def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[Datas
         raise SystemExit(f"nerfvo-export-dataset: no frames to write to {out} (every frame lost?)")
     if keyframes:
         points, colours = zip(*(patch_points(k) for k in keyframes))
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.concatenate(points)))
+        points = np.concatenate(points) @ dataset_from_world[:3, :3].T
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
         cloud.colors = o3d.utility.Vector3dVector(np.concatenate(colours).astype(np.float64) / 255.0)
         o3d.io.write_point_cloud(str(out / "sparse_pc.ply"), cloud)
     size = written[-1]["size"]
@@ -194,10 +208,14 @@ def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[Datas
         "camera_model": "PINHOLE", "w": int(size[0]), "h": int(size[1]), "fl_x": fx, "fl_y": fy,
         # nerfstudio's pixel centres are at half-integers, OpenCV's at integers.
         "cx": cx + 0.5, "cy": cy + 0.5,
-        # The tracker's world and scale are kept: transform_matrix is the trajectory files' pose, in nerfstudio's axes.
-        "applied_transform": np.eye(4)[:3].tolist(), "applied_scale": 1.0,
+        # The tracker's scale is kept and its world turned by applied_transform (dataset world from the trajectory
+        # files'): transform_matrix is applied_transform @ the trajectory's pose, in nerfstudio's camera axes.
+        "applied_transform": dataset_from_world[:3].tolist(), "applied_scale": 1.0,
         "frames": written,
     }
+    if turn is not None:  # nerfstudio's own orientation (the cameras' mean up to +z) would tilt the level floor
+        transforms["orientation_override"] = "none"
+        transforms["orientation"] = turn.describe()
     if keyframes:
         transforms["ply_file_path"] = "sparse_pc.ply"
     path = out / "transforms.json"
@@ -222,10 +240,20 @@ def _remove_stale_frames(out: Path, written: list[dict], with_cloud: bool) -> No
         LOGGER.info("removed %d files of an earlier export from %s", len(stale), out)
 
 
+def scene_planes(keyframes: list) -> ManhattanFrame:
+    """The Manhattan frame of the keyframes: from their dense priors' normals, else from their patches' cloud."""
+    normals = keyframe_normals(keyframes)
+    if normals is None:
+        points = np.concatenate([patch_points(k)[0] for k in keyframes])
+        normals = cloud_normals(points) if len(points) >= MIN_CLOUD_POINTS else np.zeros((0, 3))
+    return manhattan_frame(normals, cameras_up(np.stack([k.world_from_cam for k in keyframes])))
+
+
 def export_dataset(run_dir: Path, out: Path, poses: str = "refined", frames: str = "keyframes",
-                   stream=None) -> Path:
+                   stream=None, orientation: Orientation = "planes") -> Path:
     """Writes the dataset of the run in `run_dir` to `out`: its keyframes, or its tracked frames read from `stream`
-    (the run's frame stream, opened from its config.yml where not given). Returns the path of transforms.json."""
+    (the run's frame stream, opened from its config.yml where not given), in the world `orientation` names. Returns
+    the path of transforms.json."""
     run_dir = Path(run_dir)
     every = parse_frames(frames)
     keyframes = run_keyframes(run_dir)
@@ -234,7 +262,8 @@ def export_dataset(run_dir: Path, out: Path, poses: str = "refined", frames: str
     else:
         stream = stream if stream is not None else _stream_of(run_dir)
         chosen = tracked_frames(run_dir, stream, poses, every)
-    return write_dataset(out, np.asarray(keyframes[0].intrinsics, np.float64), chosen, keyframes)
+    turn = scene_planes(keyframes) if orientation == "planes" else None
+    return write_dataset(out, np.asarray(keyframes[0].intrinsics, np.float64), chosen, keyframes, turn)
 
 
 def _stream_of(run_dir: Path):
@@ -253,9 +282,12 @@ def entrypoint() -> None:
     args = tyro.cli(ExportDatasetArgs)
     if not args.load_config.is_file():
         raise SystemExit(f"nerfvo-export-dataset: {args.load_config}: no such config.yml")
-    path = export_dataset(args.load_config.parent, args.output_dir, args.poses, args.frames)
-    count = len(json.loads(path.read_text())["frames"])
-    print(f"wrote {count} frames to {path}; next: ns-train nerfacto --data {args.output_dir}")
+    path = export_dataset(args.load_config.parent, args.output_dir, args.poses, args.frames,
+                          orientation=args.orientation)
+    transforms = json.loads(path.read_text())
+    orientation = f" (world: {transforms['orientation']})" if "orientation" in transforms else ""
+    print(f"wrote {len(transforms['frames'])} frames to {path}{orientation}; "
+          f"next: ns-train nerfacto --data {args.output_dir}")
 
 
 if __name__ == "__main__":

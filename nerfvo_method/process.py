@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Optional
 import tyro
 
 from dataparsers.selection import FrameSelection
+from nerfvo_method.dataset_export import Orientation
 from tracker.config import TrackerConfig
 from nerfvo_method.dense.stage import DenseStageConfig
 
@@ -46,6 +47,8 @@ class ProcessArgs:
     """Frames written: 'keyframes' (with their depth priors), 'all' tracked frames, or 'every-N'."""
     refine: int = 0
     """Mapping iterations that refine the keyframe poses (the joint pose optimisation); 0: the tracker's poses."""
+    orientation: Orientation = "planes"
+    """'planes': the world turned so that the floor is level and the walls face the axes; 'tracker': kept as tracked."""
     selection: tyro.conf.OmitArgPrefixes[FrameSelection] = field(default_factory=FrameSelection)
     """Which frames are read (--format, --calibration, --start, --end, --stride, --resize, --skip-bad-frames)."""
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
@@ -169,8 +172,11 @@ def _write(args: ProcessArgs, run_dir: Path, started: float, console, stream=Non
             raise SystemExit(f"nerfvo-process: the frames cannot be read again for --frames {args.frames}: {err}") \
                 from None
     path = export_dataset(run_dir, args.output_dir, "refined" if args.refine > 0 else "tracking", args.frames,
-                          stream=stream)
-    written = len(json.loads(path.read_text())["frames"])
+                          stream=stream, orientation=args.orientation)
+    transforms = json.loads(path.read_text())
+    written = len(transforms["frames"])
+    if "orientation" in transforms:
+        console.print(f"nerfvo-process: the dataset's world: {transforms['orientation']}")
     console.print(
         f"nerfvo-process: {written} frames written to {path} ({runtime.get('tracking_frames', '?')} tracked at "
         f"{runtime.get('tracking_fps', float('nan')):.1f} fps, {runtime.get('keyframes', '?')} keyframes, "

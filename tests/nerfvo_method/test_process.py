@@ -15,6 +15,11 @@ import pytest
 from conftest import BIN, long_folder, run_command, sigterm_once_training
 
 
+def applied(transforms: dict) -> np.ndarray:
+    """(4, 4) the dataset's world from the trajectory files' (transforms.json's applied_transform)."""
+    return np.vstack([np.array(transforms["applied_transform"], np.float64), [0.0, 0.0, 0.0, 1.0]])
+
+
 @pytest.fixture(scope="module")
 def processed(tiny_sequence, tmp_path_factory):
     out = tmp_path_factory.mktemp("processed") / "dataset"
@@ -48,7 +53,12 @@ def test_every_tracked_frame_is_written_at_its_refined_pose(processed):
     assert all(name.parent.name == "images_2" and name.is_file() for name in outputs.image_filenames)
     assert float(outputs.cameras.fx[0]) == pytest.approx(transforms["fl_x"] / 2)
     for i, camera_to_world in zip(kept, outputs.cameras.camera_to_worlds):
-        assert np.allclose(camera_to_world.double().numpy(), opencv_to_nerfstudio(refined[i])[:3], atol=1e-6)
+        assert np.allclose(camera_to_world.double().numpy(), opencv_to_nerfstudio(applied(transforms) @ refined[i])[:3],
+                           atol=1e-6)
+    # The world is turned to the scene's planes (a rotation) and nerfstudio told to keep it.
+    assert transforms["orientation_override"] == "none" and "orientation" in transforms
+    assert np.allclose(applied(transforms)[:3, :3] @ applied(transforms)[:3, :3].T, np.eye(3), atol=1e-9)
+    assert np.allclose(applied(transforms)[:3, 3], 0.0)
     assert outputs.metadata["points3D_xyz"].shape[0] > 0
 
 
@@ -118,7 +128,7 @@ def test_the_tracker_s_poses_are_written_without_nerfstudio_and_a_refine_reuses_
     transforms = json.loads((out / "transforms.json").read_text())
     assert len(transforms["frames"]) == len(frames) >= 3
     for frame, pose in zip(transforms["frames"], poses):
-        assert np.allclose(frame["transform_matrix"], opencv_to_nerfstudio(pose), atol=1e-6)
+        assert np.allclose(frame["transform_matrix"], opencv_to_nerfstudio(applied(transforms) @ pose), atol=1e-6)
         assert (out / frame["depth_file_path"]).is_file() and (out / frame["file_path"]).is_file()
     assert (run / "scene_transform.json").is_file() and not (run / "config.yml").exists()
 

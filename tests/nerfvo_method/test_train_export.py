@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 
 import numpy as np
@@ -213,8 +214,9 @@ def test_a_moved_run_evaluates_as_itself_and_a_corrupt_checkpoint_is_one_line(tr
 
 def test_a_run_exports_as_a_dataset_that_nerfstudios_own_dataparser_reads(trained_run, tmp_path):
     """nerfvo-export-dataset writes transforms.json; nerfstudio's own dataparser reads back the run's refined poses
-    (after the named OpenCV -> nerfstudio conversion), its depth images and its patch cloud. (Training nerfacto on it
-    is not tested here: nerfacto builds LPIPS, whose AlexNet weights it would download.)"""
+    (after the named OpenCV -> nerfstudio conversion; `--orientation tracker`: the tracker's world, unturned), its
+    depth images and its patch cloud. (Training nerfacto on it is not tested here: nerfacto builds LPIPS, whose
+    AlexNet weights it would download.)"""
     import torch
     from nerfstudio.data.dataparsers.nerfstudio_dataparser import NerfstudioDataParserConfig
 
@@ -224,9 +226,11 @@ def test_a_run_exports_as_a_dataset_that_nerfstudios_own_dataparser_reads(traine
     run, _ = trained_run
     out = tmp_path / "dataset"
     result = run_command(["nerfvo-export-dataset", "--load-config", str(run / "config.yml"), "--output-dir",
-                          str(out)], cwd=tmp_path)
+                          str(out), "--orientation", "tracker"], cwd=tmp_path)
     assert result.returncode == 0, result.stderr[-2000:]
     assert f"ns-train nerfacto --data {out}" in result.stdout
+    transforms = json.loads((out / "transforms.json").read_text())
+    assert np.array_equal(transforms["applied_transform"], np.eye(4)[:3]) and "orientation_override" not in transforms
     frames, _, refined = read_pose_table(run / "keyframes_refined.txt")
     expected = {f"frame_{k:06d}.png": opencv_to_nerfstudio(pose)[:3] for k, pose in zip(frames, refined)}
     parser = NerfstudioDataParserConfig(data=out, orientation_method="none", center_method="none",
