@@ -27,6 +27,7 @@ from nerfvo_method.conventions import opencv_to_nerfstudio
 from nerfvo_method.dataset import FrameStreamDataset
 from nerfvo_method.frontend.keyframe_store import KeyframeStore, StoreClosed
 from nerfvo_method.frontend.run_log import say
+from nerfvo_method.manhattan import Orientation, scene_planes
 from nerfvo_method.scene_transform import SCENE_TRANSFORM, SceneTransform
 from tracker.config import TrackerConfig
 
@@ -51,6 +52,9 @@ class NerfVODataManagerConfig(VanillaDataManagerConfig):
     """Rays per evaluation batch."""
     min_keyframes: int = 3
     """Keyframes that must have arrived before training starts (the scene is centred and scaled from them)."""
+    orientation: Orientation = "planes"
+    """The NeRF's world: 'planes' turned to the first keyframes' planes (floor level, walls facing the axes);
+    'tracker': the tracker's, its cameras' mean up turned to +z."""
     fps: Optional[float] = None
     """Rate at which the tracker reads frames (a live camera's); None: as fast as it can."""
     seed: int = 0
@@ -161,7 +165,15 @@ class NerfVODataManager(VanillaDataManager[FrameStreamDataset]):
                             f"{self.config.min_keyframes} mapping starts from (a static camera, or frames without "
                             "texture?)")
         poses, _, _ = self.store.poses()
-        transform = SceneTransform.from_cameras(poses, scene_extent=median_patch_depth(self.store.keyframes))
+        rotation = None
+        if self.config.orientation == "planes":  # the first keyframes at their poses now, with their priors
+            keyframes = [replace(k, world_from_cam=poses[i], prior=self.store.prior(i))
+                         for i, k in enumerate(self.store.keyframes[: len(poses)])]
+            frame = scene_planes(keyframes)
+            rotation = frame.rotation
+            say(f"nerfvo: the NeRF's world: {frame.describe()}")
+        transform = SceneTransform.from_cameras(poses, scene_extent=median_patch_depth(self.store.keyframes),
+                                                rotation=rotation)
         transform.save(run_dir / SCENE_TRANSFORM)
         for outputs in (self.train_dataparser_outputs, self.eval_dataset._dataparser_outputs):
             set_scene_transform(outputs, transform)

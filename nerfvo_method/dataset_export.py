@@ -27,7 +27,7 @@ import numpy as np
 import tyro
 
 from nerfvo_method.conventions import opencv_to_nerfstudio
-from nerfvo_method.manhattan import ManhattanFrame, cameras_up, cloud_normals, keyframe_normals, manhattan_frame
+from nerfvo_method.manhattan import ManhattanFrame, Orientation, scene_planes
 from nerfvo_method.frontend.keyframe_files import read_keyframes, read_pose_table
 from tracker.trajectory_io import read_lost_timestamps, read_tum
 
@@ -42,10 +42,6 @@ IMAGE_FOLDERS = ("images", *(f"images_{f}" for f in DOWNSCALES))
 """The image folders at factors 1, *DOWNSCALES (nerfstudio reads images_F/ for --downscale-factor F)."""
 DEPTH_FOLDERS = ("depth", *(f"depths_{f}" for f in DOWNSCALES))
 """The depth folders at the same factors (depths_F/: nerfstudio's name for the downscaled depth)."""
-Orientation = Literal["planes", "tracker"]
-"""The dataset's world: the tracker's turned to the scene's dominant planes (manhattan.py), or the tracker's."""
-MIN_CLOUD_POINTS = 50
-"""The patches, at least, whose cloud's normals orient a dataset that has no dense priors."""
 FRAME_FILES = "frame_[0-9][0-9][0-9][0-9][0-9][0-9].png"
 """The glob of the frame files `_write_frame` names (frame_NNNNNN.png, NNNNNN the stream position)."""
 
@@ -90,12 +86,7 @@ class ExportDatasetArgs:
 
 def patch_points(keyframe) -> tuple[np.ndarray, np.ndarray]:
     """(P, 3) world points of a keyframe's patches with a finite positive depth, and their (P, 3) uint8 RGB colours."""
-    fx, fy, cx, cy = np.asarray(keyframe.intrinsics, np.float64)[:4]
-    uv, depth = np.asarray(keyframe.patch_uv, np.float64), np.asarray(keyframe.patch_depth, np.float64)
-    ok = np.isfinite(depth) & (depth > 0) & np.all(np.isfinite(uv), axis=1)
-    uv, depth = uv[ok], depth[ok]
-    cam = np.stack([(uv[:, 0] - cx) / fx * depth, (uv[:, 1] - cy) / fy * depth, depth], 1)
-    world = cam @ keyframe.world_from_cam[:3, :3].T + keyframe.world_from_cam[:3, 3]
+    world, uv = keyframe.patch_points()
     h, w = keyframe.image.shape[:2]
     px = np.clip(np.round(uv).astype(int), 0, [w - 1, h - 1])
     return world, keyframe.image[px[:, 1], px[:, 0]]
@@ -238,15 +229,6 @@ def _remove_stale_frames(out: Path, written: list[dict], with_cloud: bool) -> No
         p.unlink()
     if stale:
         LOGGER.info("removed %d files of an earlier export from %s", len(stale), out)
-
-
-def scene_planes(keyframes: list) -> ManhattanFrame:
-    """The Manhattan frame of the keyframes: from their dense priors' normals, else from their patches' cloud."""
-    normals = keyframe_normals(keyframes)
-    if normals is None:
-        points = np.concatenate([patch_points(k)[0] for k in keyframes])
-        normals = cloud_normals(points) if len(points) >= MIN_CLOUD_POINTS else np.zeros((0, 3))
-    return manhattan_frame(normals, cameras_up(np.stack([k.world_from_cam for k in keyframes])))
 
 
 def export_dataset(run_dir: Path, out: Path, poses: str = "refined", frames: str = "keyframes",

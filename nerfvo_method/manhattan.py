@@ -16,12 +16,18 @@ its first camera's, at an arbitrary heading to the walls.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional, Sequence
+from typing import Literal, Optional, Sequence
 
 import numpy as np
 
+from nerfvo_method.scene_transform import rotation_between
+
+Orientation = Literal["planes", "tracker"]
+"""A world's orientation: the tracker's turned to the scene's dominant planes (`scene_planes`), or the tracker's."""
 MIN_SHARE = 0.02
 """The share of the normals, at least, that must face up (or lie horizontal) for the floor (the walls) to be used."""
+MIN_CLOUD_POINTS = 50
+"""The patches, at least, whose cloud's normals give the frame of keyframes that have no dense priors."""
 MIN_CONCENTRATION = 0.25
 """|mean(exp(4 i phi))| of the walls' azimuths, at least, for them to set the heading (random azimuths: about 0)."""
 
@@ -55,8 +61,9 @@ class ManhattanFrame:
 def manhattan_frame(normals: np.ndarray, cameras_up: np.ndarray, cone_deg: float = 20.0) -> ManhattanFrame:
     """The Manhattan frame of unit world normals (N, 3) (either sign), starting from the cameras' mean up (3,)."""
     normals = np.asarray(normals, np.float64).reshape(-1, 3)
-    normals = normals[np.all(np.isfinite(normals), axis=1)]
-    normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+    length = np.linalg.norm(normals, axis=1)
+    ok = np.isfinite(length) & (length > 0.5)  # (a prior's missing normal is zero)
+    normals = normals[ok] / length[ok, None]
     cameras_up = np.asarray(cameras_up, np.float64) / max(float(np.linalg.norm(cameras_up)), 1e-12)
     up = cameras_up
     count = max(len(normals), 1)
@@ -84,10 +91,11 @@ def manhattan_frame(normals: np.ndarray, cameras_up: np.ndarray, cone_deg: float
         if concentration >= MIN_CONCENTRATION:
             wall_share = float(walls.mean())
             heading = float(np.angle(mean)) / 4  # in (-45, 45] degrees of e1: the nearest of the four
-    x_axis = np.cos(heading) * e1 + np.sin(heading) * e2
-    rotation = np.stack([x_axis, np.cross(up, x_axis), up])
     if wall_share:
-        rotation = _refined(rotation, normals, cameras_up / np.linalg.norm(cameras_up), near)
+        x_axis = np.cos(heading) * e1 + np.sin(heading) * e2
+        rotation = _refined(np.stack([x_axis, np.cross(up, x_axis), up]), normals, cameras_up, near)
+    else:  # the heading left as the smallest turn of the up to +z leaves it (nerfstudio's own orientation)
+        rotation = rotation_between(up, np.array([0.0, 0.0, 1.0]))
     tilt = float(np.degrees(np.arccos(np.clip(rotation[2] @ cameras_up, -1.0, 1.0))))
     return ManhattanFrame(rotation, floor_share, wall_share, concentration, tilt)
 
@@ -108,6 +116,16 @@ def _refined(rotation: np.ndarray, normals: np.ndarray, cameras_up: np.ndarray, 
         u, _, vt = np.linalg.svd(fit)
         rotation = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
     return rotation
+
+
+def scene_planes(keyframes: Sequence) -> ManhattanFrame:
+    """The Manhattan frame of keyframes (`tracker.keyframe.Keyframe`, at their poses): from their dense priors'
+    normals, else from their patches' cloud."""
+    normals = keyframe_normals(keyframes)
+    if normals is None:
+        points = np.concatenate([k.patch_points()[0] for k in keyframes])
+        normals = cloud_normals(points) if len(points) >= MIN_CLOUD_POINTS else np.zeros((0, 3))
+    return manhattan_frame(normals, cameras_up(np.stack([k.world_from_cam for k in keyframes])))
 
 
 def cameras_up(world_from_cam: np.ndarray) -> np.ndarray:

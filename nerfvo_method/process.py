@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Optional
 import tyro
 
 from dataparsers.selection import FrameSelection
-from nerfvo_method.dataset_export import Orientation
+from nerfvo_method.manhattan import Orientation
 from tracker.config import TrackerConfig
 from nerfvo_method.dense.stage import DenseStageConfig
 
@@ -72,6 +72,7 @@ def run_config(args: ProcessArgs):
         setattr(datamanager.dataparser, item.name, getattr(args.selection, item.name))
     datamanager.dataparser.data = Path(args.data)
     datamanager.tracker, datamanager.dense = args.tracker, args.dense
+    datamanager.orientation = args.orientation
     return config
 
 
@@ -114,6 +115,8 @@ def _track_only(args: ProcessArgs, console) -> tuple[Path, Optional[str], Option
     from dataparsers.stream import DataError
     from nerfvo_method.frontend.standalone import MIN_KEYFRAMES, run_frontend
     from nerfvo_method.resume import unfinished_tracking
+    from nerfvo_method.frontend.keyframe_files import read_keyframes
+    from nerfvo_method.manhattan import scene_planes
     from nerfvo_method.scene_transform import SCENE_TRANSFORM, SceneTransform
     from tracker.signals import exit_code
 
@@ -128,7 +131,8 @@ def _track_only(args: ProcessArgs, console) -> tuple[Path, Optional[str], Option
     except DataError as err:
         raise SystemExit(f"nerfvo-process: {err}") from None
     if run.world_from_cam is not None:  # finished: a later --refine N replays this tracking (the dataparser's replay)
-        SceneTransform.from_cameras(run.world_from_cam, scene_extent=run.median_patch_depth).save(
+        rotation = scene_planes(read_keyframes(run_dir)).rotation if args.orientation == "planes" else None
+        SceneTransform.from_cameras(run.world_from_cam, scene_extent=run.median_patch_depth, rotation=rotation).save(
             run_dir / SCENE_TRANSFORM)
     if run.signum is not None:
         console.print("nerfvo-process: stopped; writing the dataset from what was tracked so far")

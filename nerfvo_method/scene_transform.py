@@ -61,14 +61,17 @@ class SceneTransform:
         return SceneTransform(np.array(data["rotation"]), np.array(data["translation"]), float(data["scale"]))
 
     @staticmethod
-    def from_cameras(world_from_cam_cv: np.ndarray, scene_extent: float | None = None) -> "SceneTransform":
-        """Centres the cameras, turns the mean camera up vector (OpenCV -y) to +z and scales so that the cameras and
-        the scene extent (a rough scene radius, e.g. median depth, in source units) fit in the unit box."""
+    def from_cameras(world_from_cam_cv: np.ndarray, scene_extent: float | None = None,
+                     rotation: np.ndarray | None = None) -> "SceneTransform":
+        """Centres the cameras, turns the world by `rotation` (3, 3) (None: the mean camera up vector, OpenCV -y, to
+        +z) and scales so that the cameras and the scene extent (a rough scene radius, e.g. median depth, in source
+        units) fit in the unit box."""
         positions = world_from_cam_cv[:, :3, 3]
         centre = positions.mean(0)
-        up = -world_from_cam_cv[:, :3, 1].mean(0)
-        up /= max(np.linalg.norm(up), 1e-9)
-        rotation = _rotation_between(up, np.array([0.0, 0.0, 1.0]))
+        if rotation is None:
+            up = -world_from_cam_cv[:, :3, 1].mean(0)
+            up /= max(np.linalg.norm(up), 1e-9)
+            rotation = rotation_between(up, np.array([0.0, 0.0, 1.0]))
         radius = float(np.abs((positions - centre) @ rotation.T).max()) if len(positions) > 1 else 0.0
         if scene_extent is not None:
             radius = max(radius, float(scene_extent))
@@ -76,7 +79,7 @@ class SceneTransform:
         return SceneTransform(rotation, -rotation @ centre, scale)
 
 
-def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The smallest rotation taking unit vector a to unit vector b."""
     v = np.cross(a, b)
     c = float(np.dot(a, b))

@@ -30,6 +30,15 @@ class Keyframe:
     prior: Optional[Any] = None
     """The dense stage's `DensePrior` (camera frame), attached downstream; None from the tracker or without a prior."""
 
+    def patch_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """(P, 3) world points of the patches with a finite positive depth, and (P, 2) their pixels."""
+        fx, fy, cx, cy = np.asarray(self.intrinsics, np.float64)[:4]
+        uv, depth = np.asarray(self.patch_uv, np.float64), np.asarray(self.patch_depth, np.float64)
+        ok = np.isfinite(depth) & (depth > 0) & np.all(np.isfinite(uv), axis=1)
+        uv, depth = uv[ok], depth[ok]
+        cam = np.stack([(uv[:, 0] - cx) / fx * depth, (uv[:, 1] - cy) / fy * depth, depth], 1)
+        return cam @ self.world_from_cam[:3, :3].T + self.world_from_cam[:3, 3], uv
+
     def as_keyframe(self) -> "Keyframe":
         """This record's keyframe fields alone, as a plain `Keyframe` (a message that extends it drops its extras)."""
         return Keyframe(**{f.name: getattr(self, f.name) for f in fields(Keyframe)})
