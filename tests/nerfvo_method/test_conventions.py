@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from nerfvo_method.conventions import nerfstudio_to_opencv, opencv_to_nerfstudio
 from nerfvo_method.scene_transform import SceneTransform
@@ -36,6 +37,19 @@ def test_scene_transform_round_trip_and_fits_the_cameras_in_the_unit_box():
     centres = nerf[:, :3, 3]
     assert np.allclose(t.points_from_nerf(centres), poses[:, :3, 3])
     assert np.allclose((t.matrix() @ np.c_[poses[:, :3, 3], np.ones(20)].T).T[:, :3], centres)
+
+
+def test_a_given_world_rotation_replaces_the_cameras_up_and_the_cameras_still_fit():
+    """The scene's planes' rotation (manhattan.py) in place of the mean camera up's: turned, centred, scaled."""
+    poses = _random_poses(20)
+    a = np.radians(35.0)
+    rotation = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    t = SceneTransform.from_cameras(poses, rotation=rotation)
+    assert np.array_equal(t.rotation, rotation)
+    assert not np.allclose(SceneTransform.from_cameras(poses).rotation, rotation)
+    nerf = t.poses_to_nerf(poses)
+    assert np.abs(nerf[:, :3, 3]).max() == pytest.approx(1.0) and np.allclose(nerf[:, :3, 3].mean(0), 0.0)
+    assert np.allclose(nerf[:, :3, :3], rotation @ poses[:, :3, :3])
 
 
 def test_frames_ride_on_the_refined_keyframes_either_side():
