@@ -7,7 +7,9 @@ one generated room with four sets of poses, and the pose errors beside.
 
 The poses: nerfvo-process's (`--frames all`), the same carried into the ground truth's frame by their Sim(3)
 alignment (the same trajectory in another world: what nerfstudio's orientation and scaling of each world does),
-the ground truth, and one COLMAP run's (where it registers every frame); `--sets` picks among them. Each is trained
+the ground truth, and one COLMAP run's (where it registers every frame), also carried into the truth's frame;
+`--sets` picks among them. The world alone moves a training's PSNR by up to 1.6 dB (docs/evaluation.md): the sets
+"in the truth's frame" compare the poses in one world. Each is trained
 `--runs` times, with nerfstudio's seeds `--first-seed`, `--first-seed` + 1, ... for every set (a training is
 reproducible, `benchmarks/nerfacto_train.py`; one seed's PSNR differs from another's by up to 1.7 dB); `--process-args`
 passes further arguments to nerfvo-process. Pose errors after the Sim(3) alignment: per frame (median and maximum
@@ -45,7 +47,8 @@ def pose_errors(estimate: np.ndarray, gt: np.ndarray) -> str:
             f"{rpe_t:.2f} / {rpe_r:.3f}")
 
 
-SETS = {"nerfvo": "nerfvo", "aligned": "nerfvo, in the truth's frame", "truth": "ground truth", "colmap": "COLMAP"}
+SETS = {"nerfvo": "nerfvo", "aligned": "nerfvo, in the truth's frame", "truth": "ground truth", "colmap": "COLMAP",
+        "colmap-aligned": "COLMAP, in the truth's frame"}
 
 
 def main() -> None:
@@ -90,10 +93,11 @@ def main() -> None:
         if not registered.all():
             raise SystemExit(f"nerfvo-process registered {registered.sum()} of {len(stream)} frames")
         named = {"nerfvo": ours, "aligned": ate(ours, gt).alignment.poses(ours), "truth": gt}
-        if "colmap" in args.sets:
+        if {"colmap", "colmap-aligned"} & set(args.sets):
             colmap_registered, colmap_poses, _ = run_colmap(stream)
             if colmap_registered.all():
                 named["colmap"] = colmap_poses
+                named["colmap-aligned"] = ate(colmap_poses, gt).alignment.poses(colmap_poses)
         sets = [(SETS[key] + (f" ({args.process_args})" if key == "nerfvo" and args.process_args else ""), named[key],
                  work / "nerfvo-dataset" if key == "nerfvo" else None, args.runs)
                 for key in args.sets if key in named]

@@ -1,7 +1,6 @@
 """The world turned to the scene's dominant planes (a Manhattan frame): the floor level under +z, the walls facing the
-x and y axes. nerfacto's scene contraction (the L-inf norm) and its hash grid are axis-aligned: a wall that faces an
-axis stays a plane in the contracted space and lies along the grid's cells, a turned wall bends. The tracker's world is
-its first camera's, at an arbitrary heading to the walls.
+x and y axes, so that the viewer, meshes and point clouds stand upright and square. The tracker's world is its first
+camera's, and nerfstudio's own orientation (the cameras' mean up to +z) leans by the camera's mean pitch.
 
     normals (N, 3) world, unit  ->  up: the floor's normals (those within `cone_deg` of the cameras' mean up, signed
                                     and averaged); the cameras' mean up where too few normals face it
