@@ -19,7 +19,7 @@ from typing import Literal, Optional, Sequence
 
 import numpy as np
 
-from nerfvo_method.scene_transform import rotation_between
+from nerfvo_method.scene_transform import cameras_up, rotation_between
 
 Orientation = Literal["planes", "tracker"]
 """A world's orientation: the tracker's turned to the scene's dominant planes (`scene_planes`), or the tracker's."""
@@ -57,14 +57,14 @@ class ManhattanFrame:
                 "cameras' mean up")
 
 
-def manhattan_frame(normals: np.ndarray, cameras_up: np.ndarray, cone_deg: float = 20.0) -> ManhattanFrame:
+def manhattan_frame(normals: np.ndarray, mean_up: np.ndarray, cone_deg: float = 20.0) -> ManhattanFrame:
     """The Manhattan frame of unit world normals (N, 3) (either sign), starting from the cameras' mean up (3,)."""
     normals = np.asarray(normals, np.float64).reshape(-1, 3)
     length = np.linalg.norm(normals, axis=1)
     ok = np.isfinite(length) & (length > 0.5)  # (a prior's missing normal is zero)
     normals = normals[ok] / length[ok, None]
-    cameras_up = np.asarray(cameras_up, np.float64) / max(float(np.linalg.norm(cameras_up)), 1e-12)
-    up = cameras_up
+    mean_up = np.asarray(mean_up, np.float64) / max(float(np.linalg.norm(mean_up)), 1e-12)
+    up = mean_up
     count = max(len(normals), 1)
     near = np.cos(np.radians(cone_deg))
     floor_share = 0.0
@@ -92,14 +92,14 @@ def manhattan_frame(normals: np.ndarray, cameras_up: np.ndarray, cone_deg: float
             heading = float(np.angle(mean)) / 4  # in (-45, 45] degrees of e1: the nearest of the four
     if wall_share:
         x_axis = np.cos(heading) * e1 + np.sin(heading) * e2
-        rotation = _refined(np.stack([x_axis, np.cross(up, x_axis), up]), normals, cameras_up, near)
+        rotation = _refined(np.stack([x_axis, np.cross(up, x_axis), up]), normals, mean_up, near)
     else:  # the heading left as the smallest turn of the up to +z leaves it (nerfstudio's own orientation)
         rotation = rotation_between(up, np.array([0.0, 0.0, 1.0]))
-    tilt = float(np.degrees(np.arccos(np.clip(rotation[2] @ cameras_up, -1.0, 1.0))))
+    tilt = float(np.degrees(np.arccos(np.clip(rotation[2] @ mean_up, -1.0, 1.0))))
     return ManhattanFrame(rotation, floor_share, wall_share, concentration, tilt)
 
 
-def _refined(rotation: np.ndarray, normals: np.ndarray, cameras_up: np.ndarray, near: float,
+def _refined(rotation: np.ndarray, normals: np.ndarray, mean_up: np.ndarray, near: float,
              iterations: int = 5) -> np.ndarray:
     """The frame fitted to all planes at once: each normal within the cone of an axis is pulled onto it (signed), and
     the rotation taking the normals nearest their axes is solved (Procrustes, by SVD), a few times. The cameras' up
@@ -111,7 +111,7 @@ def _refined(rotation: np.ndarray, normals: np.ndarray, cameras_up: np.ndarray, 
         kept = np.abs(value) > near
         targets = np.zeros((kept.sum(), 3))
         targets[np.arange(kept.sum()), axis[kept]] = np.sign(value[kept])
-        fit = targets.T @ normals[kept] + MIN_SHARE * len(normals) * np.outer([0.0, 0.0, 1.0], cameras_up)
+        fit = targets.T @ normals[kept] + MIN_SHARE * len(normals) * np.outer([0.0, 0.0, 1.0], mean_up)
         u, _, vt = np.linalg.svd(fit)
         rotation = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
     return rotation
@@ -125,12 +125,6 @@ def scene_planes(keyframes: Sequence) -> ManhattanFrame:
         points = np.concatenate([k.patch_points()[0] for k in keyframes])
         normals = cloud_normals(points) if len(points) >= MIN_CLOUD_POINTS else np.zeros((0, 3))
     return manhattan_frame(normals, cameras_up(np.stack([k.world_from_cam for k in keyframes])))
-
-
-def cameras_up(world_from_cam: np.ndarray) -> np.ndarray:
-    """(3,) the mean up direction (OpenCV's -y) of cameras world_from_cam (N, 4, 4), unit."""
-    up = -np.asarray(world_from_cam, np.float64)[:, :3, 1].mean(0)
-    return up / max(float(np.linalg.norm(up)), 1e-12)
 
 
 def keyframe_normals(keyframes: Sequence, per_keyframe: int = 4000, seed: int = 0) -> Optional[np.ndarray]:

@@ -69,14 +69,18 @@ class SceneTransform:
         positions = world_from_cam_cv[:, :3, 3]
         centre = positions.mean(0)
         if rotation is None:
-            up = -world_from_cam_cv[:, :3, 1].mean(0)
-            up /= max(np.linalg.norm(up), 1e-9)
-            rotation = rotation_between(up, np.array([0.0, 0.0, 1.0]))
+            rotation = rotation_between(cameras_up(world_from_cam_cv), np.array([0.0, 0.0, 1.0]))
         radius = float(np.abs((positions - centre) @ rotation.T).max()) if len(positions) > 1 else 0.0
         if scene_extent is not None:
             radius = max(radius, float(scene_extent))
         scale = 1.0 / max(radius, 1e-3)
         return SceneTransform(rotation, -rotation @ centre, scale)
+
+
+def cameras_up(world_from_cam: np.ndarray) -> np.ndarray:
+    """(3,) the mean up direction (OpenCV's -y) of cameras world_from_cam (N, 4, 4), unit."""
+    up = -np.asarray(world_from_cam, np.float64)[:, :3, 1].mean(0)
+    return up / max(float(np.linalg.norm(up)), 1e-9)
 
 
 def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
