@@ -232,13 +232,13 @@ def _remove_stale_frames(out: Path, written: list[dict], with_cloud: bool) -> No
 
 
 def export_dataset(run_dir: Path, out: Path, poses: str = "refined", frames: str = "keyframes",
-                   stream=None, orientation: Orientation = "planes") -> Path:
+                   stream=None, orientation: Orientation = "planes", keyframes: Optional[list] = None) -> Path:
     """Writes the dataset of the run in `run_dir` to `out`: its keyframes, or its tracked frames read from `stream`
-    (the run's frame stream, opened from its config.yml where not given), in the world `orientation` names. Returns
-    the path of transforms.json."""
+    (the run's frame stream, opened from its config.yml where not given), in the world `orientation` names.
+    `keyframes`: the run's keyframes where the caller has read them already. Returns the path of transforms.json."""
     run_dir = Path(run_dir)
     every = parse_frames(frames)
-    keyframes = run_keyframes(run_dir)
+    keyframes = keyframes if keyframes else run_keyframes(run_dir)
     if every is None:
         chosen: Iterable[DatasetFrame] = keyframe_frames(run_dir, keyframes, poses)
     else:

@@ -99,19 +99,34 @@ def process(args: ProcessArgs, console) -> Path:
 
     parse_frames(args.frames)  # a wrong --frames fails before tracking, not after
     started = time.perf_counter()
-    run_dir, failure, stopped, stream = (_track_only if args.refine == 0 else _track_and_refine)(args, console)
-    path = _write(args, run_dir, started, console, stream)
-    if failure is not None:
-        raise SystemExit(f"nerfvo-process: {failure}; the dataset holds what was tracked before it")
-    if stopped is not None:
-        raise SystemExit(stopped)
+    outcome = (_track_only if args.refine == 0 else _track_and_refine)(args, console)
+    path = _write(args, outcome, started, console)
+    if outcome.failure is not None:
+        raise SystemExit(f"nerfvo-process: {outcome.failure}; the dataset holds what was tracked before it")
+    if outcome.stopped is not None:
+        raise SystemExit(outcome.stopped)
     return path
 
 
-def _track_only(args: ProcessArgs, console) -> tuple[Path, Optional[str], Optional[int], Optional[FrameStream]]:
+@dataclass
+class _Outcome:
+    """What tracking (and mapping) left for the dataset's writing."""
+
+    run_dir: Path
+    """The nerfvo run's folder."""
+    failure: Optional[str] = None
+    """Why tracking stopped early, or None."""
+    stopped: Optional[int] = None
+    """The stop signal's exit status, or None."""
+    stream: Optional[FrameStream] = None
+    """The frame stream where it was opened already, else None."""
+    keyframes: Optional[list] = None
+    """The run's keyframes where they were read already, else None."""
+
+
+def _track_only(args: ProcessArgs, console) -> _Outcome:
     """--refine 0: the front end alone (`frontend.standalone`), without nerfstudio. A finished tracking already in
-    OUT/nerfvo is reused. Returns (run folder, why tracking stopped early or None, the stop signal's exit status,
-    the frame stream where it was opened or None)."""
+    OUT/nerfvo is reused."""
     from dataparsers.stream import DataError
     from nerfvo_method.frontend.standalone import MIN_KEYFRAMES, run_frontend
     from nerfvo_method.resume import unfinished_tracking
@@ -124,25 +139,27 @@ def _track_only(args: ProcessArgs, console) -> tuple[Path, Optional[str], Option
     if unfinished_tracking(run_dir) is None:
         console.print(f"nerfvo-process: {run_dir} holds a finished tracking; the dataset is written from it "
                       "(remove that folder to track again)")
-        return run_dir, None, None, None
+        return _Outcome(run_dir)
     try:
         stream = args.selection.open_stream(args.data)
         run = run_frontend(stream, args.tracker, args.dense, run_dir, console)
     except DataError as err:
         raise SystemExit(f"nerfvo-process: {err}") from None
+    keyframes = None  # read once here where finished, else by the dataset's writing (which names what is missing)
     if run.world_from_cam is not None:  # finished: a later --refine N replays this tracking (the dataparser's replay)
-        rotation = scene_planes(read_keyframes(run_dir)).rotation if args.orientation == "planes" else None
+        keyframes = read_keyframes(run_dir)
+        rotation = scene_planes(keyframes).rotation if args.orientation == "planes" else None
         SceneTransform.from_cameras(run.world_from_cam, scene_extent=run.median_patch_depth, rotation=rotation).save(
             run_dir / SCENE_TRANSFORM)
     if run.signum is not None:
         console.print("nerfvo-process: stopped; writing the dataset from what was tracked so far")
     if run.failure is not None and run.keyframes < MIN_KEYFRAMES:
         raise SystemExit(f"nerfvo-process: {run.failure}; no dataset written (the tracking is in {run_dir})")
-    return run_dir, run.failure, None if run.signum is None else exit_code(run.signum), stream
+    return _Outcome(run_dir, run.failure, None if run.signum is None else exit_code(run.signum), stream, keyframes)
 
 
-def _track_and_refine(args: ProcessArgs, console) -> tuple[Path, Optional[str], Optional[int], None]:
-    """--refine N: the whole `ns-train nerfvo` run, N mapping iterations. Returns as `_track_only`."""
+def _track_and_refine(args: ProcessArgs, console) -> _Outcome:
+    """--refine N: the whole `ns-train nerfvo` run, N mapping iterations."""
     config = run_config(args)
     run_dir = config.get_base_dir()
     config.save_config()  # resolves the profile and opens the data: a data error is one line here
@@ -154,17 +171,18 @@ def _track_and_refine(args: ProcessArgs, console) -> tuple[Path, Optional[str], 
         if not (isinstance(stop.code, int) and stop.code > 128 and (run_dir / "keyframes.txt").is_file()):
             raise
         console.print("nerfvo-process: stopped; writing the dataset from what was tracked and refined so far")
-        return run_dir, None, stop.code, None
-    return run_dir, None, None, None
+        return _Outcome(run_dir, stopped=stop.code)
+    return _Outcome(run_dir)
 
 
-def _write(args: ProcessArgs, run_dir: Path, started: float, console, stream=None) -> Path:
-    """Writes the dataset from the run in `run_dir` and says what was written; `stream`: the frames, where they are
-    open already (else opened here when frames other than the keyframes are written)."""
+def _write(args: ProcessArgs, outcome: _Outcome, started: float, console) -> Path:
+    """Writes the dataset from the run in `outcome.run_dir` and says what was written; the frames are opened here
+    when frames other than the keyframes are written and `outcome` has no stream."""
     from dataparsers.stream import DataError
     from nerfvo_method.dataset_export import export_dataset
     from tracker.trajectory_io import read_lost_timestamps
 
+    run_dir, stream = outcome.run_dir, outcome.stream
     tracked = time.perf_counter() - started
     runtime_path = run_dir / "runtime_tracking.json"
     runtime = json.loads(runtime_path.read_text()) if runtime_path.is_file() else {}
@@ -176,7 +194,7 @@ def _write(args: ProcessArgs, run_dir: Path, started: float, console, stream=Non
             raise SystemExit(f"nerfvo-process: the frames cannot be read again for --frames {args.frames}: {err}") \
                 from None
     path = export_dataset(run_dir, args.output_dir, "refined" if args.refine > 0 else "tracking", args.frames,
-                          stream=stream, orientation=args.orientation)
+                          stream=stream, orientation=args.orientation, keyframes=outcome.keyframes)
     transforms = json.loads(path.read_text())
     written = len(transforms["frames"])
     if "orientation" in transforms:
