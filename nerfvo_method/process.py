@@ -180,13 +180,14 @@ def _write(args: ProcessArgs, outcome: _Outcome, started: float, console) -> Pat
     when frames other than the keyframes are written and `outcome` has no stream."""
     from dataparsers.stream import DataError
     from nerfvo_method.dataset_export import export_dataset
-    from tracker.trajectory_io import read_lost_timestamps
+    from tracker.trajectory_io import read_lost_timestamps, read_reinitialised_timestamps
 
     run_dir, stream = outcome.run_dir, outcome.stream
     tracked = time.perf_counter() - started
     runtime_path = run_dir / "runtime_tracking.json"
     runtime = json.loads(runtime_path.read_text()) if runtime_path.is_file() else {}
     lost = read_lost_timestamps(run_dir / "trajectory_tracking.txt")
+    reinitialised = read_reinitialised_timestamps(run_dir / "trajectory_tracking.txt")
     if stream is None and args.frames != "keyframes":
         try:
             stream = args.selection.open_stream(args.data)
@@ -208,6 +209,10 @@ def _write(args: ProcessArgs, outcome: _Outcome, started: float, console) -> Pat
         f"({tracked:.0f} s tracking{' and mapping' if args.refine else ''})\n"
         f"next: ns-train nerfacto --data {args.output_dir}"
     )
+    if len(reinitialised):
+        console.print(f"[yellow]nerfvo-process: tracking was re-initialised after a loss at timestamps "
+                      f"{' '.join(f'{t:g}' for t in reinitialised)}: the {len(reinitialised) + 1} segments are not "
+                      "joined (each has its own origin and scale), so the dataset's poses do not agree across them")
     return path
 
 

@@ -75,6 +75,11 @@ def main(args: TrackArgs) -> int:
         f"{int(trajectory.keyframe.sum())} keyframes, {int(trajectory.lost.sum())} lost"
         + (f" ({len(run.skipped)} unreadable, skipped)" if run.skipped else "") + f"; wrote {args.out}"
     )
+    starts = trajectory.reinitialised()
+    if len(starts):
+        CONSOLE.print(f"[yellow]re-initialised after a loss at frame {', '.join(map(str, starts))}: the "
+                      f"{len(starts) + 1} segments are not joined (each has its own origin and scale; the TUM file "
+                      "lists where they start)")
     if failed is not None:
         print(f"nerfvo-track: {failed} ({count} poses written to {args.out})", file=sys.stderr)
         return exit_code(run.interrupted) if run.interrupted is not None else 2

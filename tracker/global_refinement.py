@@ -43,9 +43,9 @@ class GlobalProblem:
 
 
 def build_problem(trajectory: Trajectory, edges: ArchivedEdges, patches: dict[int, tuple[np.ndarray, np.ndarray]],
-                  segment_starts: list[int], intrinsics: np.ndarray, patches_per_frame: int) -> GlobalProblem:
+                  intrinsics: np.ndarray, patches_per_frame: int) -> GlobalProblem:
     """The problem over the frames that have patches, are not lost and have an edge; the first such frame of each
-    segment is the segment's gauge (fixed)."""
+    of the trajectory's segments is the segment's gauge (fixed)."""
     M = patches_per_frame
     lost = trajectory.lost
     candidates = np.array(sorted(f for f in patches if not lost[f]), np.int64)
@@ -55,7 +55,7 @@ def build_problem(trajectory: Trajectory, edges: ArchivedEdges, patches: dict[in
     src, dst = np.searchsorted(frames, edges.src[use]), np.searchsorted(frames, edges.dst[use])
     F = len(frames)
     pose_free = torch.ones(F, dtype=torch.bool)
-    segment = np.searchsorted(np.sort(np.asarray(segment_starts or [0])), frames, side="right")
+    segment = trajectory.segment[frames]
     first_of_segment = np.r_[True, segment[1:] != segment[:-1]] if F else np.zeros(0, bool)
     pose_free[torch.from_numpy(first_of_segment)] = False
     problem = BAProblem(
@@ -110,8 +110,7 @@ def refine_globally(trajectory: Trajectory, archive: MeasurementArchive, intrins
     """The trajectory after `settings.iterations` Gauss-Newton steps over the whole sequence (`archive` holds every
     edge and patch, the window's included)."""
     started = time.perf_counter()
-    glob = build_problem(trajectory, archive.edges(), archive.patches, archive.segment_starts, intrinsics,
-                         patches_per_frame)
+    glob = build_problem(trajectory, archive.edges(), archive.patches, intrinsics, patches_per_frame)
     if len(glob.frames) < 3 or settings.iterations <= 0:
         return trajectory
     glob = gate_outliers(glob, settings.outlier_px)

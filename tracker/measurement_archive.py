@@ -31,8 +31,6 @@ class MeasurementArchive:
     _edges: list[tuple[np.ndarray, ...]] = field(default_factory=list)
     patches: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     """stream index -> (uv (M, 2) working pixels, inv_depth (M,)) when the frame left the window"""
-    segment_starts: list[int] = field(default_factory=list)
-    """The first frame of each (re-)initialised segment: segments share no edge, each has its own gauge."""
 
     def add_edges(self, src: np.ndarray, patch: np.ndarray, dst: np.ndarray, target: np.ndarray,
                   weight: np.ndarray) -> None:

@@ -77,7 +77,7 @@ def track_stream(stream, config: TrackerConfig, out: Path, on_events: Optional[C
                 break
             if (i + 1) % SAVE_EVERY == 0 or time.perf_counter() - saved > SAVE_SECONDS:
                 partial = tracker.trajectory()
-                write_tum(out, partial.timestamps, partial.world_from_cam, partial.lost)
+                write_tum(out, partial.timestamps, partial.world_from_cam, partial.lost, partial.segment)
                 saved = time.perf_counter()
     trajectory, last = tracker.terminate()
     emit(last)
@@ -87,5 +87,5 @@ def track_stream(stream, config: TrackerConfig, out: Path, on_events: Optional[C
         LOGGER.warning("%d frames could not be read and were skipped (marked lost): positions %s", len(skipped),
                        ", ".join(map(str, skipped)))
     seconds = time.perf_counter() - start
-    write_tum(out, trajectory.timestamps, trajectory.world_from_cam, trajectory.lost)
+    write_tum(out, trajectory.timestamps, trajectory.world_from_cam, trajectory.lost, trajectory.segment)
     return TrackingRun(trajectory, seconds, failed, stop.signum, tuple(skipped))

@@ -94,6 +94,9 @@ class Tracker(EdgeMeasurement, WindowOptimisation, SlidingWindow):
         self.initialized = False
         self.initialisations = 0
         """How many times the tracker has initialised (again after a lost streak)."""
+        self.segment_starts: list[int] = [0]
+        """The first frame of each segment: the stream's, then each frame after a loss that re-initialises (segments
+        share no edge; each has its own gauge)."""
         self.static_frames = 0
         """Frames skipped before initialisation for too little motion to the last accepted frame."""
         self.textureless_frames = 0
@@ -144,8 +147,6 @@ class Tracker(EdgeMeasurement, WindowOptimisation, SlidingWindow):
                 self._initialise()
                 self.initialized = True
                 self.initialisations += 1
-                if self.archive is not None:
-                    self.archive.segment_starts.append(int(self.frame_index[0]))
                 LOGGER.info("tracker initialised on %d frames", self.n)
                 # The initial frames older than the first one the keyframe rule will test are keyframes now.
                 events.extend(self._event(s) for s in range(self.n - self.config.keyframe_index + 1))
@@ -370,4 +371,5 @@ class Tracker(EdgeMeasurement, WindowOptimisation, SlidingWindow):
             self.initialized = False
             self.lost_streak = 0
             self.anchor = coasted.numpy()
+            self.segment_starts.append(index + 1)
         return TrackingLost(index, self.timestamps[index], reason, reinit)

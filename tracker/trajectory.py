@@ -19,3 +19,10 @@ class Trajectory:
     """(N,) bool: the frame was kept by the keyframe rule"""
     lost: np.ndarray
     """(N,) bool: tracking was lost at the frame (its pose was coasted)"""
+    segment: np.ndarray
+    """(N,) int: the initialisation each frame's pose comes from, 0 until the first re-initialisation after a loss,
+    then 1, ...; segments are not joined: each has its own origin (where the last one was lost) and scale"""
+
+    def reinitialised(self) -> np.ndarray:
+        """The frame positions where a re-initialised segment starts (empty where tracking was never re-initialised)."""
+        return np.flatnonzero(np.diff(self.segment) > 0) + 1

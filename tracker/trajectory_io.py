@@ -71,17 +71,23 @@ def interpolate_world_from_cam(a: np.ndarray, b: np.ndarray, fraction) -> np.nda
 
 LOST_PREFIX = "# tracking lost (poses coasted) at timestamps:"
 """The comment line of a TUM file that lists the frames whose tracking was lost."""
+REINITIALISED_PREFIX = "# re-initialised (a new origin and scale, not joined to the frames before) at timestamps:"
+"""The comment line of a TUM file that lists the frames where a re-initialised segment starts."""
 
 
 def write_tum(path: Path, timestamps: np.ndarray, world_from_cam: np.ndarray,
-              lost: Optional[np.ndarray] = None) -> None:
-    """TUM format: `timestamp tx ty tz qx qy qz qw` per line, camera-to-world. Lost frames are listed in a comment
-    line at the top (readers of the format skip '#' lines)."""
+              lost: Optional[np.ndarray] = None, segment: Optional[np.ndarray] = None) -> None:
+    """TUM format: `timestamp tx ty tz qx qy qz qw` per line, camera-to-world. Lost frames (`lost`, (N,) bool) and
+    the first frame of each re-initialised segment (where `segment`, (N,) int, rises) are listed in comment lines
+    at the top (readers of the format skip '#' lines)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     lines = []
     if lost is not None and lost.any():
         lines.append(LOST_PREFIX + " " + " ".join(f"{t:.6f}" for t in timestamps[lost]))
+    starts = np.flatnonzero(np.diff(segment) > 0) + 1 if segment is not None else []
+    if len(starts):
+        lines.append(REINITIALISED_PREFIX + " " + " ".join(f"{t:.6f}" for t in np.asarray(timestamps)[starts]))
     for t, fields in zip(timestamps, pose_fields(world_from_cam)):
         lines.append(f"{t:.6f} " + " ".join(f"{v:.9f}" for v in fields))
     write_lines_atomically(path, lines)
@@ -97,9 +103,20 @@ def write_lines_atomically(path: Path, lines: list[str]) -> None:
 
 def read_lost_timestamps(path: Path) -> np.ndarray:
     """The timestamps that `write_tum` listed as lost in a TUM file (empty where none were)."""
+    return _listed_timestamps(path, LOST_PREFIX)
+
+
+def read_reinitialised_timestamps(path: Path) -> np.ndarray:
+    """The timestamps where `write_tum` listed a re-initialised segment's start in a TUM file (empty where none)."""
+    return _listed_timestamps(path, REINITIALISED_PREFIX)
+
+
+def _listed_timestamps(path: Path, prefix: str) -> np.ndarray:
     for line in Path(path).read_text().splitlines():
-        if line.startswith(LOST_PREFIX):
-            return np.array([float(t) for t in line[len(LOST_PREFIX):].split()])
+        if line.startswith(prefix):
+            return np.array([float(t) for t in line[len(prefix):].split()])
+        if not line.startswith("#"):
+            break  # the comment lines come first
     return np.zeros(0)
 
 

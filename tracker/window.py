@@ -58,6 +58,7 @@ class SlidingWindow:
             world_from_cam=poses,
             keyframe=np.array([i in self.keyframes or i in current for i in range(count)], bool),
             lost=np.array([i in self.lost for i in range(count)], bool),
+            segment=np.searchsorted(np.array(self.segment_starts, np.int64), np.arange(count), side="right") - 1,
         )
 
     def _flow_magnitude(self, i: int, j: int) -> float:

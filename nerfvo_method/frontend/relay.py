@@ -194,7 +194,7 @@ class Frontend:
                 self._seconds = snapshot.seconds
         if snapshot.save:
             write_tum(self.run_dir / "trajectory_tracking.txt", trajectory.timestamps, trajectory.world_from_cam,
-                      trajectory.lost)
+                      trajectory.lost, trajectory.segment)
             # the figures with the trajectory, so that a run that fails keeps them too
             frames = len(trajectory.timestamps)
             summary = {"tracking_frames": frames, "tracking_seconds": snapshot.seconds,

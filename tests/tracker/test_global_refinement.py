@@ -136,15 +136,16 @@ def test_each_segment_has_its_own_gauge_and_lost_frames_are_left_out():
     frames = 8
     lost = np.zeros(frames, bool)
     lost[3] = True
+    segment = (np.arange(frames) >= 5).astype(int)
     trajectory = Trajectory(np.arange(frames, dtype=float), np.repeat(np.eye(4)[None], frames, 0),
-                            np.ones(frames, bool), lost)
+                            np.ones(frames, bool), lost, segment)
     patches = {f: (np.full((M, 2), 10.0 + f), np.ones(M)) for f in range(frames)}
     # Segment one: frames 0-3, segment two (after a re-initialisation): frames 5-7; frame 4 has patches, no edge.
     pairs = [(0, 1), (1, 2), (2, 3), (3, 2), (5, 6), (6, 7), (7, 5)]
     src, dst = np.repeat([p[0] for p in pairs], M), np.repeat([p[1] for p in pairs], M)
     edges = ArchivedEdges(src, np.tile(np.arange(M), len(pairs)), dst, np.zeros((len(src), 2)),
                           np.ones((len(src), 2)))
-    glob = build_problem(trajectory, edges, patches, [0, 5], INTRINSICS, M)
+    glob = build_problem(trajectory, edges, patches, INTRINSICS, M)
     assert list(glob.frames) == [0, 1, 2, 5, 6, 7]  # 3 is lost, 4 has no edge
     assert glob.problem.pose_free.tolist() == [False, True, True, False, True, True]
     assert len(glob.problem.edge_patch) == 5 * M  # the edges into and out of frame 3 are left out

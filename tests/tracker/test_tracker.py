@@ -309,3 +309,33 @@ def test_initialisation_starts_once_the_first_patches_have_moved_far_enough(sequ
     assert slow_frames == off_frames == TrackerConfig().init_frames
     assert 3 <= fast_frames < TrackerConfig().init_frames
     assert len(fast.timestamps) == 20  # (how well such a start tracks is the suite's to judge: benchmarks/track_suite.py)
+
+
+def test_a_loss_re_initialises_and_the_trajectory_marks_the_new_segment(sequence, tmp_path):
+    from tracker.trajectory_io import read_lost_timestamps, read_reinitialised_timestamps, read_tum, write_tum
+
+    config = TrackerConfig(keyframe_threshold=2.0)
+    tracker = Tracker(config, sequence.intrinsics.as_array())
+    blank = np.full_like(sequence.image(0), 128)  # the lens covered: nothing to track
+    frames = [*range(30), *[None] * 14, *range(30, 80)]
+    for t, i in enumerate(frames):
+        tracker(float(t), blank if i is None else sequence.image(i))
+    trajectory, _ = tracker.terminate()
+    # Lost from the first blank frame; after max_lost_frames more the tracker starts a new segment and tracks on.
+    lost = np.flatnonzero(trajectory.lost)
+    assert lost[0] == 30 and len(lost) == config.max_lost_frames + 1 and tracker.initialisations == 2
+    start = lost[-1] + 1
+    assert trajectory.reinitialised().tolist() == [start]
+    assert (trajectory.segment[:start] == 0).all() and (trajectory.segment[start:] == 1).all()
+    gt = sequence.gt_poses()
+    second = [t for t in range(start, len(frames)) if frames[t] is not None]
+    assert len(second) == 50
+    assert ate(trajectory.world_from_cam[:30], gt[:30]).rmse < ATE_BOUND_60
+    assert ate(trajectory.world_from_cam[second], gt[[frames[t] for t in second]]).rmse < ATE_BOUND_60
+    # The TUM file lists the lost frames and where the segment starts; its poses read back unchanged.
+    path = tmp_path / "traj.txt"
+    write_tum(path, trajectory.timestamps, trajectory.world_from_cam, trajectory.lost, trajectory.segment)
+    assert read_reinitialised_timestamps(path).tolist() == [float(start)]
+    assert read_lost_timestamps(path).tolist() == [float(t) for t in lost]
+    timestamps, poses = read_tum(path)
+    assert np.allclose(poses, trajectory.world_from_cam, atol=1e-6) and len(timestamps) == len(frames)
