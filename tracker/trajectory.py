@@ -25,4 +25,9 @@ class Trajectory:
 
     def reinitialised(self) -> np.ndarray:
         """The frame positions where a re-initialised segment starts (empty where tracking was never re-initialised)."""
-        return np.flatnonzero(np.diff(self.segment) > 0) + 1
+        return segment_starts(self.segment)
+
+
+def segment_starts(segment: np.ndarray) -> np.ndarray:
+    """The positions where the (N,) segment index rises: where each re-initialised segment starts."""
+    return np.flatnonzero(np.diff(segment) > 0) + 1

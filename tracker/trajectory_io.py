@@ -7,6 +7,8 @@ from typing import Optional
 
 import numpy as np
 
+from tracker.trajectory import segment_starts
+
 
 def rotation_to_quaternion_xyzw(R: np.ndarray) -> np.ndarray:
     """(N, 3, 3) -> (N, 4) unit quaternions (qx, qy, qz, qw), qw >= 0."""
@@ -85,7 +87,7 @@ def write_tum(path: Path, timestamps: np.ndarray, world_from_cam: np.ndarray,
     lines = []
     if lost is not None and lost.any():
         lines.append(LOST_PREFIX + " " + " ".join(f"{t:.6f}" for t in timestamps[lost]))
-    starts = np.flatnonzero(np.diff(segment) > 0) + 1 if segment is not None else []
+    starts = segment_starts(segment) if segment is not None else []
     if len(starts):
         lines.append(REINITIALISED_PREFIX + " " + " ".join(f"{t:.6f}" for t in np.asarray(timestamps)[starts]))
     for t, fields in zip(timestamps, pose_fields(world_from_cam)):
@@ -112,11 +114,12 @@ def read_reinitialised_timestamps(path: Path) -> np.ndarray:
 
 
 def _listed_timestamps(path: Path, prefix: str) -> np.ndarray:
-    for line in Path(path).read_text().splitlines():
-        if line.startswith(prefix):
-            return np.array([float(t) for t in line[len(prefix):].split()])
-        if not line.startswith("#"):
-            break  # the comment lines come first
+    with open(path) as lines:  # only the comment lines at the top are read
+        for line in lines:
+            if line.startswith(prefix):
+                return np.array([float(t) for t in line[len(prefix):].split()])
+            if not line.startswith("#"):
+                break
     return np.zeros(0)
 
 
