@@ -41,6 +41,9 @@ class TrackerConfig:
     init_flow_px: float = 0.0
     """Initialisation starts sooner, from 3 frames on, once the first frame's patches found in the newest frame have
     moved this far there (median, pixels; 32 suits fast starts); 0, the default: always `init_frames`."""
+    init_rotation_start: bool = True
+    """Before initialisation, each new frame starts turned from the previous one by the rotation that fits their
+    matches, so that the older initial frames' patches are found under fast rotation; False: DPVO's flat start."""
     init_patience: int = 300
     """Frames to wait for the motion and texture that initialisation needs before tracking stops with the reason
     (0: wait to the end of the sequence)."""

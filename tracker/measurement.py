@@ -11,6 +11,11 @@ import torch
 
 from tracker.lie import inverse
 from tracker.projective import apply_homography, reproject_pairs
+from tracker.two_view import relative_rotation, rotate_pixels
+
+ROTATION_EXPLAINS = 0.5
+"""A turn starts an initial frame where it leaves at most this share of the newest pair's median flow (on the suite:
+0.05-0.1 hand-held, 0.9-1.2 on the streets)."""
 
 
 class EdgeMeasurement:
@@ -32,6 +37,11 @@ class EdgeMeasurement:
         matches, then the older pairs from reprojections corrected by it (see the config)."""
         forward = [(slot, new) for slot in range(max(0, new - self.config.patch_lifetime), new)]
         backward = [(new, slot) for slot in range(max(0, new - self.config.backward_edges), new)]
+        if not self.initialized and self.config.init_rotation_start and len(forward) > 1:
+            first_edge = self.num_edges
+            good = self._measure(forward[-1:])[0]
+            self._rotate_newest_from(first_edge)
+            return good + self._measure(forward[:-1])[0] + self._measure(backward)[0]
         if not (self.initialized and self.config.klt_guided_levels is not None and len(forward) > 1):
             pairs = []
             for slot in range(max(0, new - self.config.patch_lifetime), new):
@@ -72,6 +82,26 @@ class EdgeMeasurement:
         self.edge_weight[e : e + m] = weight.reshape(m, 2)
         self.num_edges += m
         return int((weight[..., 0] > 0).sum()), guess
+
+    def _rotate_newest_from(self, first_edge: int) -> None:
+        """Before initialisation: the new frame's pose is the previous frame's turned by the rotation that best fits
+        the newest pair's matches (its edges stored from `first_edge` on; `two_view.relative_rotation`), so that the
+        older frames' patches start near their matches under fast rotation; unchanged where the turn leaves more than
+        `ROTATION_EXPLAINS` of the matches' median flow (forward motion) or no rotation fits."""
+        M, n = self.config.patches_per_frame, self.n
+        uv, target = self.uv[n - 2].numpy(), self.edge_target[first_edge : first_edge + M]
+        weight = self.edge_weight[first_edge : first_edge + M, 0]
+        rotation = relative_rotation(uv, target, weight, self.intrinsics.numpy())
+        if rotation is None:
+            return
+        good = weight > 0
+        turned = rotate_pixels(rotation, uv[good], self.intrinsics.numpy())
+        residual = np.median(np.linalg.norm(target[good] - turned, axis=1))
+        if not residual <= ROTATION_EXPLAINS * np.median(np.linalg.norm(target[good] - uv[good], axis=1)):
+            return  # the flow is not mostly a turn (forward motion, parallax): DPVO's flat start
+        turn = np.eye(4)
+        turn[:3, :3] = rotation
+        self.cam_from_world[n - 1] = torch.from_numpy(turn) @ self.cam_from_world[n - 2]
 
     def _guess_correction(self, first_edge: int, guess: np.ndarray) -> Optional[np.ndarray]:
         """A homography (3, 3) from the newest pair's reprojections `guess` (M, 2) to its correspondences (its edges

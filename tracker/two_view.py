@@ -59,3 +59,38 @@ def two_view_start(uv_first: np.ndarray, uv_last: np.ndarray, intrinsics, min_po
     last_from_first[:3, 3] = t.reshape(3) / scale
     inv_depth = np.where(good, scale / np.where(good, z1, 1.0), np.nan)
     return TwoViewStart(last_from_first, inv_depth, int(good.sum()))
+
+
+def rotate_pixels(b_from_a: np.ndarray, uv: np.ndarray, intrinsics) -> np.ndarray:
+    """(N, 2) pixels of frame a -> (N, 2) where a pure rotation b_from_a (3, 3) moves them in frame b."""
+    fx, fy, cx, cy = (float(v) for v in intrinsics[:4])
+    rays = np.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy, np.ones(len(uv))], axis=1) @ b_from_a.T
+    return np.stack([fx * rays[:, 0] / rays[:, 2] + cx, fy * rays[:, 1] / rays[:, 2] + cy], axis=1)
+
+
+def relative_rotation(uv_a: np.ndarray, uv_b: np.ndarray, weight: np.ndarray, intrinsics, min_points: int = 12,
+                      rounds: int = 2) -> Optional[np.ndarray]:
+    """(3, 3) b_from_a, the rotation that best maps the bearings of uv_a (N, 2) onto those of uv_b (N, 2), pixel
+    correspondences between two frames with weights (N,): weighted Kabsch on unit bearings, then again without the
+    correspondences whose angle is over three times the median (translation's parallax, wrong matches). None with
+    fewer than `min_points` weighted correspondences."""
+    good = weight > 0
+    if good.sum() < min_points:
+        return None
+    fx, fy, cx, cy = (float(v) for v in intrinsics[:4])
+
+    def bearings(uv: np.ndarray) -> np.ndarray:
+        rays = np.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy, np.ones(len(uv))], axis=1)
+        return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+
+    a, b, w = bearings(uv_a.astype(np.float64)), bearings(uv_b.astype(np.float64)), weight.astype(np.float64)
+    R = np.eye(3)
+    for _ in range(rounds):
+        if good.sum() < min_points:
+            return None
+        U, _, Vt = np.linalg.svd((w[good, None] * a[good]).T @ b[good])  # sum of w a b^T
+        d = np.sign(np.linalg.det(Vt.T @ U.T))
+        R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+        angle = np.arccos(np.clip(((a @ R.T) * b).sum(1), -1.0, 1.0))
+        good = (weight > 0) & (angle <= 3.0 * np.median(angle[weight > 0]) + 1e-9)
+    return R

@@ -74,3 +74,25 @@ def test_initialisation_on_the_room_where_the_flat_start_fails(tmp_path):
     z = depth[np.round(uv[:, 1]).astype(int).clip(0, 239), np.round(uv[:, 0]).astype(int).clip(0, 319)]
     ratio = tracker.inv_depth[0].numpy() * z
     assert np.quantile(np.abs(ratio / np.median(ratio) - 1), 0.9) < 0.02
+
+
+def test_initialisation_under_a_fast_turn(tmp_path):
+    """A generated room turned about 3 degrees a frame from its first frame (hand-held at 4.5 times the default
+    motion, seed 24, which neither half of the tracker's suite holds), Lucas-Kanade: each initial frame starts turned
+    by its newest pair's rotation, so the first frame's patches are still found in the later initial frames, and
+    every pose of the first 12 frames is within 1 degree of the truth's rotation since the first frame (checked: with
+    DPVO's flat start, `init_rotation_start=False`, 4.3 degrees)."""
+    from dataparsers.detect import open_stream
+    from dataparsers.synthetic.variation import Variation
+    from dataparsers.synthetic.writer import generate_sequence
+
+    variation = Variation(motion="handheld", speed=4.5, exposure=0.2)
+    stream = open_stream(generate_sequence(tmp_path / "fast", 12, 320, 240, seed=24, variation=variation))
+    tracker = Tracker(TrackerConfig(), stream.intrinsics.as_array())
+    for k in range(len(stream)):
+        tracker(float(k), stream.image(k))
+    assert tracker.initialized
+    estimate, truth = tracker.trajectory().world_from_cam[:, :3, :3], stream.gt_poses()[:, :3, :3]
+    for k in range(1, len(stream)):
+        error = (truth[0].T @ truth[k]).T @ (estimate[0].T @ estimate[k])
+        assert np.degrees(np.arccos(np.clip((np.trace(error) - 1) / 2, -1, 1))) < 1.0, k

@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tracker.two_view import two_view_start
+from tracker.two_view import relative_rotation, two_view_start
 
 INTRINSICS = np.array([250.0, 250.0, 160.0, 120.0])
 
@@ -56,3 +56,27 @@ def test_pure_rotation_and_too_few_points_are_degenerate():
     b = _project(X @ _rotation([0, 1, 0], 4.0).T)
     assert two_view_start(a, b, INTRINSICS) is None
     assert two_view_start(a[:10], a[:10] + 5.0, INTRINSICS) is None
+
+
+def _angle_deg(rotation):
+    return float(np.degrees(np.arccos(np.clip((np.trace(rotation) - 1) / 2, -1, 1))))
+
+
+def test_the_relative_rotation_of_a_turn_ignores_a_small_translation_and_wrong_matches():
+    """A 4 degree turn in front of points 1-3 m away: exact for a pure turn; with 1 cm of translation (a parallax
+    of 0.3 degrees at 2 m, which a rotation partly takes up) within 0.5 degrees, and a tenth of the matches wrong
+    by 20 px change it by under 0.02 degrees; None with too few weighted matches."""
+    X = _scene(n=120)
+    R = _rotation([0.3, 1.0, -0.2], 4.0)
+    a = _project(X)
+    b = _project(X @ R.T)
+    np.testing.assert_allclose(relative_rotation(a, b, np.ones(len(a)), INTRINSICS), R, atol=1e-9)
+    b = _project(X @ R.T + np.array([0.01, 0.0, 0.005]))
+    clean = relative_rotation(a, b, np.ones(len(a)), INTRINSICS)
+    b[::10] += 20.0
+    estimate = relative_rotation(a, b, np.ones(len(a)), INTRINSICS)
+    assert _angle_deg(estimate.T @ R) < 0.5
+    assert _angle_deg(estimate.T @ clean) < 0.02
+    weight = np.zeros(len(a))
+    weight[:11] = 1.0
+    assert relative_rotation(a, b, weight, INTRINSICS) is None
