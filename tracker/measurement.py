@@ -84,10 +84,12 @@ class EdgeMeasurement:
         return int((weight[..., 0] > 0).sum()), guess
 
     def _rotate_newest_from(self, first_edge: int) -> None:
-        """Before initialisation: the new frame's pose is the previous frame's turned by the rotation that best fits
-        the newest pair's matches (its edges stored from `first_edge` on; `two_view.relative_rotation`), so that the
-        older frames' patches start near their matches under fast rotation; unchanged where the turn leaves more than
-        `ROTATION_EXPLAINS` of the matches' median flow (forward motion) or no rotation fits."""
+        """Before initialisation, from the third frame of the start on: the new frame's pose is the previous frame's
+        turned by the rotation that best fits the newest pair's matches (its edges stored from `first_edge` on;
+        `two_view.relative_rotation`), so that the older frames' patches start near their matches under fast
+        rotation; unchanged where the turn leaves more than `ROTATION_EXPLAINS` of the matches' median flow (forward
+        motion) or no rotation fits. The second frame keeps the first one's pose: turned as well, it took a turn on
+        the spot of the suite from 0.09 to 0.42 degrees of error (docs/decisions.md)."""
         M, n = self.config.patches_per_frame, self.n
         uv, target = self.uv[n - 2].numpy(), self.edge_target[first_edge : first_edge + M]
         weight = self.edge_weight[first_edge : first_edge + M, 0]

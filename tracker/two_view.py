@@ -61,10 +61,16 @@ def two_view_start(uv_first: np.ndarray, uv_last: np.ndarray, intrinsics, min_po
     return TwoViewStart(last_from_first, inv_depth, int(good.sum()))
 
 
+def _rays(uv: np.ndarray, intrinsics) -> np.ndarray:
+    """(N, 2) pixels -> (N, 3) their rays in the camera's frame, z = 1."""
+    fx, fy, cx, cy = (float(v) for v in intrinsics[:4])
+    return np.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy, np.ones(len(uv))], axis=1)
+
+
 def rotate_pixels(b_from_a: np.ndarray, uv: np.ndarray, intrinsics) -> np.ndarray:
     """(N, 2) pixels of frame a -> (N, 2) where a pure rotation b_from_a (3, 3) moves them in frame b."""
     fx, fy, cx, cy = (float(v) for v in intrinsics[:4])
-    rays = np.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy, np.ones(len(uv))], axis=1) @ b_from_a.T
+    rays = _rays(uv, intrinsics) @ b_from_a.T
     return np.stack([fx * rays[:, 0] / rays[:, 2] + cx, fy * rays[:, 1] / rays[:, 2] + cy], axis=1)
 
 
@@ -77,10 +83,9 @@ def relative_rotation(uv_a: np.ndarray, uv_b: np.ndarray, weight: np.ndarray, in
     good = weight > 0
     if good.sum() < min_points:
         return None
-    fx, fy, cx, cy = (float(v) for v in intrinsics[:4])
 
     def bearings(uv: np.ndarray) -> np.ndarray:
-        rays = np.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy, np.ones(len(uv))], axis=1)
+        rays = _rays(uv, intrinsics)
         return rays / np.linalg.norm(rays, axis=1, keepdims=True)
 
     a, b, w = bearings(uv_a.astype(np.float64)), bearings(uv_b.astype(np.float64)), weight.astype(np.float64)
