@@ -4,7 +4,10 @@ between the first and the last of the initial frames, so that bundle adjustment 
 From flat depths and zero motion, Gauss-Newton on the initial frames can settle in a local minimum: on the seed-2
 benchmark room with exact correspondences it stopped at a cost of 379 (0.1 px median residual, a quarter of the
 first frame's inverse depths off by over 3x), which no later iteration undid and which scaled the whole
-trajectory wrongly (ATE 5.1 cm with exact correspondences; at most 0.016 cm on the other two rooms)."""
+trajectory wrongly (ATE 5.1 cm with exact correspondences; at most 0.016 cm on the other two rooms).
+
+Also the rotation between two frames from their correspondences alone (`relative_rotation`), with which each initial
+frame starts turned from the one before under fast rotation (docs/decisions.md)."""
 
 from __future__ import annotations
 
