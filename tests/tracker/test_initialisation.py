@@ -9,6 +9,7 @@ from analytic_scene import INTRINSICS, H, W, ExactOperator, correction, true_z, 
 
 from tracker.config import TrackerConfig
 from tracker.tracker import Tracker
+from tracker.trajectory_error import rotation_angles_deg
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -93,6 +94,7 @@ def test_initialisation_under_a_fast_turn(tmp_path):
         tracker(float(k), stream.image(k))
     assert tracker.initialized
     estimate, truth = tracker.trajectory().world_from_cam[:, :3, :3], stream.gt_poses()[:, :3, :3]
-    for k in range(1, len(stream)):
-        error = (truth[0].T @ truth[k]).T @ (estimate[0].T @ estimate[k])
-        assert np.degrees(np.arccos(np.clip((np.trace(error) - 1) / 2, -1, 1))) < 1.0, k
+    since_first = "ji,njk->nik"  # each rotation relative to the first frame's
+    error = rotation_angles_deg(np.einsum(since_first, estimate[0], estimate[1:]),
+                                np.einsum(since_first, truth[0], truth[1:]))
+    assert (error < 1.0).all(), error

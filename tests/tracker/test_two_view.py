@@ -3,6 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tracker.trajectory_error import rotation_angles_deg
 from tracker.two_view import relative_rotation, two_view_start
 
 INTRINSICS = np.array([250.0, 250.0, 160.0, 120.0])
@@ -58,8 +59,8 @@ def test_pure_rotation_and_too_few_points_are_degenerate():
     assert two_view_start(a[:10], a[:10] + 5.0, INTRINSICS) is None
 
 
-def _angle_deg(rotation):
-    return float(np.degrees(np.arccos(np.clip((np.trace(rotation) - 1) / 2, -1, 1))))
+def _angle_deg(a, b):
+    return float(rotation_angles_deg(a[None], b[None])[0])
 
 
 def test_the_relative_rotation_of_a_turn_ignores_a_small_translation_and_wrong_matches():
@@ -75,8 +76,8 @@ def test_the_relative_rotation_of_a_turn_ignores_a_small_translation_and_wrong_m
     clean = relative_rotation(a, b, np.ones(len(a)), INTRINSICS)
     b[::10] += 20.0
     estimate = relative_rotation(a, b, np.ones(len(a)), INTRINSICS)
-    assert _angle_deg(estimate.T @ R) < 0.5
-    assert _angle_deg(estimate.T @ clean) < 0.02
+    assert _angle_deg(estimate, R) < 0.5
+    assert _angle_deg(estimate, clean) < 0.02
     weight = np.zeros(len(a))
     weight[:11] = 1.0
     assert relative_rotation(a, b, weight, INTRINSICS) is None
