@@ -56,11 +56,14 @@ class CorrespondenceOperator(Protocol):
         """Per-frame work done once (features, pyramids)."""
 
     def correct(self, sources: Sequence[FrameImage], targets: Sequence[FrameImage], uv_source: np.ndarray,
-                uv_reprojected: np.ndarray, guided: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                uv_reprojected: np.ndarray, guided: bool = False, visible: Optional[np.ndarray] = None
+                ) -> tuple[np.ndarray, np.ndarray]:
         """P pairs of frames (sources[p] -> targets[p]); uv_source (P, M, 2) the patch centres in each source frame,
         uv_reprojected (P, M, 2) their current reprojections in its target frame -> (delta (P, M, 2), weight
-        (P, M, 2)): the correspondence is uv_reprojected + delta. `guided`: the reprojections were already corrected by
-        the target's own matches (the tracker's guided measurement), so an operator may search nearer to them."""
+        (P, M, 2)): the correspondence is uv_reprojected + delta. `guided`: the reprojections were already corrected
+        by the target's own matches (the tracker's guided measurement), so an operator may search nearer to them.
+        `visible` (P, M): False for a patch that lies behind the target camera, which gets weight 0 (None: every
+        patch is in front)."""
 
 
 def _within(uv: np.ndarray, w: int, h: int, margin: float = 0.0) -> np.ndarray:
@@ -159,7 +162,10 @@ class KLTOperator:
                                                             self.backward_levels)
         return forward, forward_good, err, backward, ok_back
 
-    def correct(self, sources, targets, uv_source, uv_reprojected, guided=False):
+    def correct(self, sources, targets, uv_source, uv_reprojected, guided=False, visible=None):
+        """Lucas-Kanade from the reprojections of the `visible` patches. The brightness fit samples every patch's
+        reprojection, the mirrored ones of patches behind the camera included: left out, the tuning half's fast
+        street was tracked worse (docs/decisions.md)."""
         P, M = uv_source.shape[:2]
         if P * M == 0:
             return np.zeros((P, M, 2)), np.zeros((P, M, 2))
@@ -169,7 +175,8 @@ class KLTOperator:
         levels = self.guided_levels if guided else None
         if self.brightness:
             sources = self._at_target_exposure(sources, targets, uv_source, guess)
-        forward, forward_good, err, backward, ok_back = self._track_pairs(sources, targets, uv_source, guess,
+        start = guess if visible is None else np.where(visible[..., None], guess, np.nan)  # NaN: not tracked
+        forward, forward_good, err, backward, ok_back = self._track_pairs(sources, targets, uv_source, start,
                                                                           levels)
         fb = np.linalg.norm(backward - uv_source, axis=-1)
         good = forward_good & ok_back & (fb < self.forward_backward_px)

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from tracker.lie import inverse
-from tracker.projective import apply_homography, reproject_pairs
+from tracker.projective import apply_homography, reproject_pairs, transfer_pairs
 from tracker.two_view import relative_rotation, rotate_pixels
 
 ROTATION_EXPLAINS = 0.5
@@ -21,14 +21,14 @@ ROTATION_EXPLAINS = 0.5
 class EdgeMeasurement:
     """The tracker's edge measurement (a mixin of `Tracker`, over its buffers)."""
 
-    def _reprojections(self, pairs: list[tuple[int, int]]) -> np.ndarray:
-        """(len(pairs), M, 2): the current reprojections of the patches of each pair's source slot into its target
-        slot."""
+    def _reprojections(self, pairs: list[tuple[int, int]]) -> tuple[np.ndarray, np.ndarray]:
+        """(len(pairs), M, 2), (len(pairs), M): the current reprojections of the patches of each pair's source slot
+        into its target slot, and whether each lies in front of the target camera."""
         src = np.array([a for a, _ in pairs])
         dst = np.array([b for _, b in pairs])
         cam_from_world = self.cam_from_world.numpy()
         j_from_i = cam_from_world[dst] @ inverse(self.cam_from_world[src]).numpy()  # (P, 4, 4)
-        return reproject_pairs(j_from_i, self.uv.numpy()[src], self.inv_depth.numpy()[src], self.intrinsics.numpy())
+        return transfer_pairs(j_from_i, self.uv.numpy()[src], self.inv_depth.numpy()[src], self.intrinsics.numpy())
 
     def _add_edges(self, new: int) -> int:
         """Measures the edges of the new slot (the patches of the last `patch_lifetime` slots into it, its own patches
@@ -60,17 +60,24 @@ class EdgeMeasurement:
                  ) -> tuple[int, np.ndarray]:
         """Runs the operator on `pairs` (source slot, target slot) and appends their edges; returns how many got
         weight and the reprojections (P, M, 2) it started from. `correction`: a homography applied to the
-        reprojections before the operator starts from them, which it is told are guided."""
+        reprojections before the operator starts from them, which it is told are guided. A patch that lies behind
+        the target camera is not measured (the operator is told it is not `visible`; its edge keeps no weight):
+        under forward motion half of the older frames' patches do, and their mirrored reprojections often land
+        inside the image."""
         if not pairs:
             return 0, np.zeros((0, self.config.patches_per_frame, 2))
-        guess = self._reprojections(pairs)  # (P, M, 2)
+        guess, in_front = self._reprojections(pairs)  # (P, M, 2), (P, M)
         guided = guided or correction is not None
         if correction is not None:
             guess = apply_homography(correction, guess)
         src, dst = np.array(pairs).T
-        hint = {"guided": True} if guided else {}  # (operators without the hint are called as before)
+        hint = {"guided": True} if guided else {}  # (operators without the hints are called as before)
+        if not in_front.all():
+            hint["visible"] = in_front
         delta, weight = self.operator.correct([self.images[a] for a in src], [self.images[b] for b in dst],
                                               self.uv[src].numpy(), guess, **hint)
+        delta = np.where(in_front[..., None], delta, 0.0)
+        weight = np.where(in_front[..., None], weight, 0.0)
         P, M = guess.shape[:2]
         e, m = self.num_edges, P * M
         if e + m > len(self.edge_src):

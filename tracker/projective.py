@@ -45,12 +45,20 @@ def reproject_pairs(j_from_i: np.ndarray, uv: np.ndarray, inv_depth: np.ndarray,
     """`reproject` in numpy for P pairs of frames, each pair's transform shared by its M points: j_from_i (P, 4, 4),
     uv (P, M, 2) pixels in i, inv_depth (P, M) -> uv_j (P, M, 2) (the measurement's and the keyframe rule's
     reprojections; no per-point 4x4 matrices)."""
+    return transfer_pairs(j_from_i, uv, inv_depth, intrinsics)[0]
+
+
+def transfer_pairs(j_from_i: np.ndarray, uv: np.ndarray, inv_depth: np.ndarray, intrinsics: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """`reproject_pairs` and whether each point lies in front of camera j: (uv_j (P, M, 2), in_front (P, M)), in
+    front where its depth in j exceeds MIN_DEPTH (as bundle adjustment counts an edge)."""
     fx, fy, cx, cy = intrinsics
     ray = np.stack([(uv[..., 0] - cx) / fx, (uv[..., 1] - cy) / fy, np.ones(uv.shape[:-1])], -1)  # (P, M, 3)
     P = ray @ np.swapaxes(j_from_i[:, :3, :3], -1, -2) + j_from_i[:, None, :3, 3] * inv_depth[..., None]
     Z = P[..., 2]
     Zs = np.where(np.abs(Z) < 1e-6, 1e-6, Z)
-    return np.stack([fx * P[..., 0] / Zs + cx, fy * P[..., 1] / Zs + cy], -1)
+    uv_j = np.stack([fx * P[..., 0] / Zs + cx, fy * P[..., 1] / Zs + cy], -1)
+    return uv_j, Z > MIN_DEPTH * inv_depth
 
 
 def target_jacobians(point_j: torch.Tensor, t_ji: torch.Tensor, intrinsics: torch.Tensor):

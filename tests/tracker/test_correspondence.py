@@ -36,6 +36,25 @@ def test_klt_finds_the_shift_and_skips_starts_far_outside(monkeypatch):
     assert calls == [3, 3]  # forward for the three inside, backward for the three that tracked
 
 
+def test_patches_that_are_not_visible_get_no_weight_and_are_not_tracked(monkeypatch):
+    """`visible` False (a patch behind the target camera): no weight, no delta, never handed to Lucas-Kanade; the
+    visible patches are tracked as without the hint."""
+    op = KLTOperator()
+    a, b = _textured_pair()
+    src, dst = op.prepare(a), op.prepare(b)
+    uv = np.array([[100.0, 100.0], [160.0, 120.0], [220.0, 140.0], [150.0, 60.0]])
+    visible = np.array([True, False, True, True])
+    calls = []
+    lk = KLTOperator._lk
+    monkeypatch.setattr(KLTOperator, "_lk", lambda self, s, t, p, g, *levels: calls.append(len(p)) or lk(self, s, t, p, g, *levels))
+    delta, weight = (x[0] for x in op.correct([src], [dst], uv[None], uv[None], visible=visible[None]))
+    assert calls == [3, 3]
+    assert (weight[1] == 0).all() and (delta[1] == 0).all()
+    plain_delta, plain_weight = (x[0] for x in op.correct([src], [dst], uv[None], uv[None]))
+    np.testing.assert_allclose(delta[visible], plain_delta[visible])
+    np.testing.assert_allclose(weight[visible], plain_weight[visible])
+
+
 def test_pairs_at_once_give_what_pairs_one_by_one_give():
     """The batched call over several pairs of frames equals one call per pair."""
     frames = [_textured_pair(shift=(s, -s), seed=int(s)) for s in (1.0, 2.0, 3.0)]

@@ -6,6 +6,7 @@ import shutil
 import cv2
 import numpy as np
 import pytest
+import torch
 
 from conftest import run_command
 from dataparsers.detect import open_stream
@@ -201,7 +202,8 @@ def test_guided_frames_track_their_older_pairs_from_corrected_starts(sequence, m
 
     correct = KLTOperator.correct
     monkeypatch.setattr(KLTOperator, "correct",
-                        lambda self, *a, guided=False: guided_calls.append(guided) or correct(self, *a, guided=guided))
+                        lambda self, *a, guided=False, **hints: guided_calls.append(guided)
+                        or correct(self, *a, guided=guided, **hints))
     for levels in (0, None):
         guided_calls.clear()
         tracker = Tracker(TrackerConfig(keyframe_threshold=2.0, klt_guided_levels=levels), sequence.intrinsics.as_array())
@@ -214,6 +216,38 @@ def test_guided_frames_track_their_older_pairs_from_corrected_starts(sequence, m
             assert guided == fallback == 0 and not any(guided_calls)
         else:
             assert guided > 0.8 * (60 - 8) and sum(guided_calls) == guided
+
+
+def test_patches_behind_the_target_camera_are_not_measured():
+    """A camera that has driven past a frame's near patches: the operator is told they are not visible, and their
+    edges get no weight whatever it returns; the far patches, still in front, keep theirs."""
+    from tracker.correspondence import FrameImage
+
+    class Recording:
+        def __init__(self):
+            self.hints = []
+
+        def correct(self, sources, targets, uv_source, uv_reprojected, guided=False, visible=None):
+            self.hints.append(visible)
+            return np.zeros_like(uv_reprojected), np.ones_like(uv_reprojected)
+
+    operator = Recording()
+    tracker = Tracker(TrackerConfig(), [100.0, 100.0, 80.0, 60.0], operator=operator)
+    M = tracker.config.patches_per_frame
+    tracker.n = 2
+    tracker.frame_index[:2] = [0, 1]
+    tracker.images[:2] = [FrameImage(grey=np.zeros((120, 160), np.uint8))] * 2
+    tracker.uv[0] = torch.from_numpy(np.random.default_rng(0).uniform([20, 20], [140, 100], (M, 2)))
+    near = np.arange(M) % 2 == 0
+    tracker.inv_depth[0] = torch.from_numpy(np.where(near, 1.0, 0.2))  # 1 m and 5 m in front of frame 0
+    tracker.cam_from_world[1, 2, 3] = -2.0  # frame 1 lies 2 m further along the optical axis
+    good, _ = tracker._measure([(0, 1)])
+    assert good == M - near.sum()
+    np.testing.assert_array_equal(operator.hints[0][0], ~near)
+    assert (tracker.edge_weight[:M][near] == 0).all() and (tracker.edge_weight[:M][~near] == 1).all()
+    tracker.cam_from_world[1, 2, 3] = -0.5  # every patch in front: no hint
+    tracker._measure([(0, 1)])
+    assert operator.hints[1] is None
 
 
 def test_the_guided_homography_is_kept_only_where_it_fits(sequence):
