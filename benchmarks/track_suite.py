@@ -2,7 +2,7 @@
 motions, textures and sensors in other rooms and paths), and the real sequences in ../shared/data.
 
     .venv/bin/python benchmarks/track_suite.py [--halves tuning validation real] [--frames 150]
-        [--set newest_pose_iterations=0 ...] [--plots DIR] [--colmap]
+        [--set newest_pose_iterations=0 ...] [--plots DIR] [--colmap] [--only forward KITTI]
 
 Settings are chosen on the tuning half and reported on the validation half, which is not looked at while choosing.
 Prints one markdown row per sequence (ATE RMSE in cm and in % of the path length, frames lost, fps of tracking
@@ -18,6 +18,7 @@ import resource
 import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -161,6 +162,11 @@ def summary(half: str, results: list[dict]) -> str:
             f"{np.median([r['fps'] for r in results]):.1f} |")
 
 
+def holds_a_word(name: str, words: Optional[list[str]]) -> bool:
+    """Whether a sequence's name holds one of `words` (`--only`; None: every sequence)."""
+    return words is None or any(word in name for word in words)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--halves", nargs="+", default=["tuning", "validation", "real"],
@@ -170,6 +176,8 @@ def main() -> None:
     parser.add_argument("--plots", type=Path, default=None, help="folder for a top view of each sequence")
     parser.add_argument("--set", nargs="+", type=setting, default=[], metavar="FIELD=VALUE")
     parser.add_argument("--colmap", action="store_true", help="COLMAP's ATE on the real sequences (needs pycolmap)")
+    parser.add_argument("--only", nargs="+", default=None, metavar="WORD",
+                        help="only the sequences whose name holds one of these words (e.g. forward KITTI)")
     args = parser.parse_args()
     config = replace(TrackerConfig(), **dict(args.set))
     load_kernels()  # built (or found) before any timing
@@ -182,6 +190,7 @@ def main() -> None:
             for c in generated_cases(photo_folder(args.cache)) if c.half in args.halves]
     if "real" in args.halves:
         jobs += [("real", name, lambda s=stream: s) for name, stream in real_sequences()]
+    jobs = [job for job in jobs if holds_a_word(job[1], args.only)]
     for half, name, stream_of in jobs:
         stream = stream_of()
         plot = args.plots / f"{half}-{len(by_half.get(half, [])):02d}.png" if args.plots is not None else None
@@ -192,8 +201,9 @@ def main() -> None:
                     f"{result['percent']:.2f} | {result['rotation_deg']:.2f} | {result['lost']} | {result['fps']:.1f} | "
                     f"{result['end_s']:.1f} | {peer} |")
         print(rows[-1], flush=True)
+    seconds = sum(r["frames"] / r["fps"] for results in by_half.values() for r in results)
     print(f"\nsettings {dict(args.set) or 'default'}; peak RSS "
-          f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB\n")
+          f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB; {seconds:.1f} s of tracking in all\n")
     print("\n".join(rows))
     print("\n| half | sequences | median % of path | worst % | worst rotation on the spot (deg) | not tracked | "
           "frames lost | median fps |")

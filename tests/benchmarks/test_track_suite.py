@@ -10,7 +10,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from benchmarks.track_suite import generated_cases, rotation_error_deg, tracked  # noqa: E402
+from benchmarks.track_suite import generated_cases, holds_a_word, rotation_error_deg, tracked  # noqa: E402
 from dataparsers.synthetic.render import handheld_path  # noqa: E402
 
 
@@ -42,3 +42,10 @@ def test_a_turn_on_the_spot_is_judged_by_its_rotation():
     assert not tracked(dict(length_m=2.0, percent=2.5, rotation_deg=0.1))
     assert tracked(dict(length_m=0.03, percent=4.0, rotation_deg=0.5))
     assert not tracked(dict(length_m=0.03, percent=1.0, rotation_deg=1.5))
+
+
+def test_only_keeps_the_sequences_named_by_a_word(tmp_path):
+    names = [c.name for c in generated_cases(tmp_path)] + ["KITTI snippet 1 (51 frames)"]
+    kept = [n for n in names if holds_a_word(n, ["forward", "KITTI"])]
+    assert len(kept) == 5 and all("forward" in n or "KITTI" in n for n in kept)
+    assert [n for n in names if holds_a_word(n, None)] == names
