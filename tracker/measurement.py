@@ -62,8 +62,8 @@ class EdgeMeasurement:
         weight and the reprojections (P, M, 2) it started from. `correction`: a homography applied to the
         reprojections before the operator starts from them, which it is told are guided. A patch that lies behind
         the target camera is not measured (the operator is told it is not `visible`; its edge keeps no weight):
-        under forward motion half of the older frames' patches do, and their mirrored reprojections often land
-        inside the image."""
+        under forward motion half of the older frames' patches lie there, and their mirrored reprojections often
+        land inside the image."""
         if not pairs:
             return 0, np.zeros((0, self.config.patches_per_frame, 2))
         guess, in_front = self._reprojections(pairs)  # (P, M, 2), (P, M)
@@ -72,12 +72,14 @@ class EdgeMeasurement:
             guess = apply_homography(correction, guess)
         src, dst = np.array(pairs).T
         hint = {"guided": True} if guided else {}  # (operators without the hints are called as before)
-        if not in_front.all():
+        hidden = not in_front.all()
+        if hidden:
             hint["visible"] = in_front
         delta, weight = self.operator.correct([self.images[a] for a in src], [self.images[b] for b in dst],
                                               self.uv[src].numpy(), guess, **hint)
-        delta = np.where(in_front[..., None], delta, 0.0)
-        weight = np.where(in_front[..., None], weight, 0.0)
+        if hidden:  # whatever the operator made of them
+            delta = np.where(in_front[..., None], delta, 0.0)
+            weight = np.where(in_front[..., None], weight, 0.0)
         P, M = guess.shape[:2]
         e, m = self.num_edges, P * M
         if e + m > len(self.edge_src):
