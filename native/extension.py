@@ -29,6 +29,8 @@ class CppExtension:
     disable_env: str
     """Setting this environment variable to `torch` forces the torch fallback."""
     openmp: bool = False
+    flags: tuple[str, ...] = ()
+    """Further compiler flags."""
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
     _state: dict = field(default_factory=dict, repr=False)
 
@@ -44,7 +46,7 @@ class CppExtension:
                     from torch.utils.cpp_extension import load
 
                     _put_ninja_on_path()
-                    flags = ["-O3", "-fopenmp"] if self.openmp else ["-O3"]
+                    flags = (["-O3", "-fopenmp"] if self.openmp else ["-O3"]) + list(self.flags)
                     module = load(name=self.name, sources=[str(self.source)], extra_cflags=flags,
                                   extra_ldflags=["-fopenmp"] if self.openmp else [], verbose=verbose)
                 except Exception as error:  # no compiler, no ninja, headers missing: fall back, say why

@@ -19,8 +19,8 @@ MIN_SPREAD = 1.0
 
 
 def apply_brightness(grey: np.ndarray, gain: float, offset: float) -> np.ndarray:
-    """(H, W) uint8 -> (H, W) uint8: gain * grey + offset, saturated."""
-    return cv2.convertScaleAbs(grey, alpha=gain, beta=offset)
+    """(H, W) uint8 -> (H, W) uint8: gain * grey + offset, rounded and saturated to [0, 255]."""
+    return cv2.addWeighted(grey, float(gain), grey, 0.0, float(offset))
 
 
 def brightness_change(gain: np.ndarray, offset: np.ndarray) -> np.ndarray:

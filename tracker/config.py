@@ -82,6 +82,9 @@ class TrackerConfig:
     klt_brightness: bool = True
     """Lucas-Kanade compares each pair of frames at one exposure: a gain and an offset per pair, fitted at the patches'
     reprojections (against auto-exposure); False: the frames as they are."""
+    klt_kernel: bool = True
+    """Lucas-Kanade in the C++ kernel over pyramids built once per frame, where it builds (the same iteration as
+    OpenCV's); False: OpenCV's calls, which rebuild both frames' pyramids for every pair."""
     forward_backward_px: float = 1.0
     """A correspondence whose forward-backward error exceeds this (pixels) gets no weight."""
     pose_damping: float = 1.0

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from tracker.brightness import apply_brightness, brightness_change, fit_brightness, sample_nearest, window_statistics
+from tracker.lucas_kanade import frame_pyramid, load_lucas_kanade, pyramid_levels, track_pairs
 
 
 @dataclass
@@ -24,6 +25,10 @@ class FrameImage:
     statistics: Optional[np.ndarray] = None
     """(2, H, W) float32 mean grey level and its standard deviation around each pixel
     (`KLTOperator.brightness_window`), or None"""
+    pyramid: Optional[np.ndarray] = None
+    """(3, total) float32 the grey image's pyramid with its gradients (`lucas_kanade.frame_pyramid`), or None"""
+    levels: int = 0
+    """Levels above the base that `pyramid` holds."""
 
 
 def blur_reference(image: np.ndarray, sigma: float) -> np.ndarray:
@@ -102,6 +107,9 @@ class KLTOperator:
     Lucas-Kanade window, so that a few pixels of reprojection error barely change them)."""
     brightness_min_change: float = 2.0
     """A fitted brightness change under this (grey levels, the mean change over the grey range) is not applied."""
+    native: bool = True
+    """Lucas-Kanade in the C++ kernel over pyramids built once per frame (`tracker.lucas_kanade`) where it builds;
+    False: OpenCV's calls, which build both frames' pyramids each time."""
 
     def prepare(self, image_rgb: np.ndarray) -> FrameImage:
         grey = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY)
@@ -110,21 +118,26 @@ class KLTOperator:
         statistics = window_statistics(grey, self.brightness_window) if self.brightness else None
         if self.smooth_sigma > 0:
             grey = cv2.GaussianBlur(grey, (0, 0), self.smooth_sigma)
-        return FrameImage(grey=grey, statistics=statistics)
+        frame = FrameImage(grey=grey, statistics=statistics)
+        if self.native and load_lucas_kanade() is not None:
+            wanted = max(self.levels, self.backward_levels, self.guided_levels or 0)
+            frame.levels = pyramid_levels(*grey.shape, self.window, wanted)
+            frame.pyramid = frame_pyramid(grey, frame.levels, self.window)
+        return frame
 
-    def _at_target_exposure(self, sources: Sequence[FrameImage], targets: Sequence[FrameImage], uv: np.ndarray,
-                            guess: np.ndarray) -> list[FrameImage]:
-        """Each pair's source frame at its target's exposure: the gain and offset fitted at the patch centres uv
-        (P, M, 2) and at their reprojections guess (P, M, 2), applied where they change the grey levels by
-        `brightness_min_change` or more (elsewhere the source frame as it is)."""
-        if any(f.statistics is None for f in (*sources, *targets)):
-            return list(sources)
+    def _exposure_change(self, sources: Sequence[FrameImage], targets: Sequence[FrameImage], uv: np.ndarray,
+                         guess: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(gain, offset) (P,) that bring each pair's source frame to its target's exposure: fitted at the patch
+        centres uv (P, M, 2) and at their reprojections guess (P, M, 2), the identity where they would change the
+        grey levels by less than `brightness_min_change`."""
+        P = len(sources)
+        if not self.brightness or any(f.statistics is None for f in (*sources, *targets)):
+            return np.ones(P), np.zeros(P)
         at_source = sample_nearest([f.statistics for f in sources], uv)
         at_target = sample_nearest([f.statistics for f in targets], guess)
         gain, offset = fit_brightness(at_source, at_target)
         change = brightness_change(gain, offset) >= self.brightness_min_change
-        return [FrameImage(grey=apply_brightness(f.grey, g, o)) if c else f
-                for f, g, o, c in zip(sources, gain, offset, change)]
+        return np.where(change, gain, 1.0), np.where(change, offset, 0.0)
 
     def _lk(self, a: FrameImage, b: FrameImage, pts: np.ndarray, guess: np.ndarray, levels: Optional[int] = None):
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03)
@@ -139,26 +152,43 @@ class KLTOperator:
         return out.reshape(-1, 2).astype(np.float64), status.reshape(-1).astype(bool), err
 
     def _track_pairs(self, sources: Sequence[FrameImage], targets: Sequence[FrameImage], uv: np.ndarray,
-                     guess: np.ndarray, levels: Optional[int] = None):
-        """P pairs, uv and guess (P, M, 2): (forward (P, M, 2), forward ok (P, M), error (P, M), backward (P, M, 2),
-        backward ok (P, M)), NaN / False / inf where Lucas-Kanade was not run: not from a start over `outside_margin`
-        px outside the target image (a patch that has left the view), and the backward check not where the forward
-        track failed (those edges get no weight anyway). One OpenCV call per pair and direction; the per-point work
-        is most of a call (about 4 us a point, 0.5 ms at 96)."""
+                     guess: np.ndarray, gain: np.ndarray, offset: np.ndarray, levels: Optional[int] = None):
+        """P pairs, uv and guess (P, M, 2), each source frame compared at gain * grey + offset (P,): (forward
+        (P, M, 2), forward ok (P, M), error (P, M), backward (P, M, 2), backward ok (P, M)), NaN / False / inf where
+        Lucas-Kanade was not run: not from a start over `outside_margin` px outside the target image (a patch that
+        has left the view), and the backward check not where the forward track failed (those edges get no weight
+        anyway). With every frame's pyramid built (`native`): two calls of the C++ kernel; otherwise one OpenCV call
+        per pair and direction (about 4 us a point plus 0.1-0.4 ms for both frames' pyramids)."""
         h, w = targets[0].grey.shape
+        levels = self.levels if levels is None else levels
+        track = _within(guess, w, h, self.outside_margin)
+        frames = (*sources, *targets)
+        if all(f.pyramid is not None for f in frames):
+            kernel = load_lucas_kanade()
+            have = min(f.levels for f in frames)
+            from_source, from_target = [f.pyramid for f in sources], [f.pyramid for f in targets]
+            forward, ok, err = track_pairs(kernel, from_source, from_target, (h, w), uv,
+                                           np.where(track[..., None], guess, np.nan), gain, offset,
+                                           min(levels, have), self.window)
+            forward_good = ok & _within(forward, w, h) & np.isfinite(forward).all(-1)
+            backward, ok_back, _ = track_pairs(kernel, from_target, from_source, (h, w), forward,
+                                               np.where(forward_good[..., None], uv, np.nan), gain, offset,
+                                               min(self.backward_levels, have), self.window, of_target=True)
+            return forward, forward_good, err, backward, ok_back
+        adjusted = [f if (g, o) == (1.0, 0.0) else FrameImage(grey=apply_brightness(f.grey, g, o))
+                    for f, g, o in zip(sources, gain, offset)]
         P, M = uv.shape[:2]
         forward, ok, err = np.full((P, M, 2), np.nan), np.zeros((P, M), bool), np.full((P, M), np.inf)
-        track = _within(guess, w, h, self.outside_margin)
         for p in range(P):
             i = np.flatnonzero(track[p])
             if len(i):
-                forward[p, i], ok[p, i], err[p, i] = self._lk(sources[p], targets[p], uv[p, i], guess[p, i], levels)
+                forward[p, i], ok[p, i], err[p, i] = self._lk(adjusted[p], targets[p], uv[p, i], guess[p, i], levels)
         forward_good = ok & _within(forward, w, h) & np.isfinite(forward).all(-1)
         backward, ok_back = np.full((P, M, 2), np.nan), np.zeros((P, M), bool)
         for p in range(P):
             i = np.flatnonzero(forward_good[p])
             if len(i):
-                backward[p, i], ok_back[p, i], _ = self._lk(targets[p], sources[p], forward[p, i], uv[p, i],
+                backward[p, i], ok_back[p, i], _ = self._lk(targets[p], adjusted[p], forward[p, i], uv[p, i],
                                                             self.backward_levels)
         return forward, forward_good, err, backward, ok_back
 
@@ -173,11 +203,10 @@ class KLTOperator:
         guess = np.where(np.isfinite(uv_reprojected), uv_reprojected, uv_source)
         guess = np.clip(guess, -w, 2 * w)
         levels = self.guided_levels if guided else None
-        if self.brightness:
-            sources = self._at_target_exposure(sources, targets, uv_source, guess)
+        gain, offset = self._exposure_change(sources, targets, uv_source, guess)
         start = guess if visible is None else np.where(visible[..., None], guess, np.nan)  # NaN: not tracked
-        forward, forward_good, err, backward, ok_back = self._track_pairs(sources, targets, uv_source, start,
-                                                                          levels)
+        forward, forward_good, err, backward, ok_back = self._track_pairs(sources, targets, uv_source, start, gain,
+                                                                          offset, levels)
         fb = np.linalg.norm(backward - uv_source, axis=-1)
         good = forward_good & ok_back & (fb < self.forward_backward_px)
         # (bounded first: LK returns huge or non-finite values for the patches it lost, masked out by `good` anyway)

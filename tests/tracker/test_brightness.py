@@ -2,9 +2,11 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pytest
 
 from tracker.brightness import MIN_WINDOWS, _row_median, brightness_change, fit_brightness, sample_nearest
 from tracker.correspondence import KLTOperator
+from tracker.lucas_kanade import load_lucas_kanade
 
 
 def test_the_fit_recovers_gain_and_offset_despite_outliers_row_by_row():
@@ -54,20 +56,27 @@ def _low_contrast_pair(shift, gain, offset, seed=0):
     return rgb(base), rgb(moved * gain + offset)
 
 
+def _operator(native, **settings):
+    if native and load_lucas_kanade() is None:
+        pytest.skip("the C++ Lucas-Kanade kernel did not build")
+    return KLTOperator(native=native, **settings)
+
+
 def _track(op, a, b, uv):
     delta, weight = (x[0] for x in op.correct([op.prepare(a)], [op.prepare(b)], uv[None], uv[None]))
     return uv + delta, weight[:, 0]
 
 
-def test_lucas_kanade_at_one_exposure_holds_the_match_and_its_confidence():
+@pytest.mark.parametrize("native", [False, True], ids=["opencv", "kernel"])
+def test_lucas_kanade_at_one_exposure_holds_the_match_and_its_confidence(native):
     """Under a gain of 1.25 and an offset of +5 (35 levels brighter at the texture's mean) the fitted change keeps
     the matches exact and confident; the frames as they are give the photometric confidence of that difference."""
     rng = np.random.default_rng(2)
     uv = np.stack([rng.uniform(40, 280, 60), rng.uniform(40, 200, 60)], 1)
     a, b = _low_contrast_pair((2.0, -1.5), 1.25, 5.0)
     # the fit alone: the default 1 px blur rounds this 40-level texture to whole grey levels once more
-    fitted, weight_fitted = _track(KLTOperator(smooth_sigma=0.0), a, b, uv)
-    plain, weight_plain = _track(KLTOperator(brightness=False, smooth_sigma=0.0), a, b, uv)
+    fitted, weight_fitted = _track(_operator(native, smooth_sigma=0.0), a, b, uv)
+    plain, weight_plain = _track(_operator(native, brightness=False, smooth_sigma=0.0), a, b, uv)
     tracked = weight_fitted > 0
     assert tracked.mean() > 0.9
     np.testing.assert_allclose(fitted[tracked], uv[tracked] + [2.0, -1.5], atol=0.1)
@@ -75,12 +84,13 @@ def test_lucas_kanade_at_one_exposure_holds_the_match_and_its_confidence():
     assert np.median(weight_plain) < 0.25
 
 
-def test_frames_at_one_exposure_are_tracked_as_without_the_fit():
+@pytest.mark.parametrize("native", [False, True], ids=["opencv", "kernel"])
+def test_frames_at_one_exposure_are_tracked_as_without_the_fit(native):
     """Where the frames' brightness does not change, the fit changes nothing: the same matches and weights."""
     rng = np.random.default_rng(3)
     uv = np.stack([rng.uniform(40, 280, 60), rng.uniform(40, 200, 60)], 1)
     a, b = _low_contrast_pair((3.0, 1.0), 1.0, 0.0)
-    fitted, weight_fitted = _track(KLTOperator(), a, b, uv)
-    plain, weight_plain = _track(KLTOperator(brightness=False), a, b, uv)
+    fitted, weight_fitted = _track(_operator(native), a, b, uv)
+    plain, weight_plain = _track(_operator(native, brightness=False), a, b, uv)
     np.testing.assert_array_equal(weight_fitted, weight_plain)
     np.testing.assert_array_equal(fitted, plain)

@@ -2,8 +2,38 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pytest
 
+import tracker.correspondence as correspondence
 from tracker.correspondence import KLTOperator, blur_reference, wide_blur
+from tracker.lucas_kanade import load_lucas_kanade
+
+PATHS = [pytest.param(False, id="opencv"), pytest.param(True, id="kernel")]
+"""Lucas-Kanade by OpenCV's calls or by the C++ kernel over prebuilt pyramids (`KLTOperator.native`)."""
+
+
+def _operator(native: bool, **settings) -> KLTOperator:
+    if native and load_lucas_kanade() is None:
+        pytest.skip("the C++ Lucas-Kanade kernel did not build")
+    return KLTOperator(native=native, **settings)
+
+
+def _spy_lucas_kanade(monkeypatch, native: bool) -> list[tuple[int, int]]:
+    """Records each Lucas-Kanade call, OpenCV's or the kernel's, as (points handed to it, pyramid levels)."""
+    calls = []
+    if native:
+        real = correspondence.track_pairs
+
+        def spy(kernel, sources, targets, shape, points, start, gain, offset, levels, window, **rest):
+            calls.append((int(np.isfinite(start).all(-1).sum()), levels))
+            return real(kernel, sources, targets, shape, points, start, gain, offset, levels, window, **rest)
+
+        monkeypatch.setattr(correspondence, "track_pairs", spy)
+    else:
+        real = cv2.calcOpticalFlowPyrLK
+        monkeypatch.setattr(cv2, "calcOpticalFlowPyrLK",
+                            lambda *a, **k: calls.append((len(a[2]), k["maxLevel"])) or real(*a, **k))
+    return calls
 
 
 def _textured_pair(shift=(3.0, -2.0), seed=0):
@@ -17,48 +47,47 @@ def _textured_pair(shift=(3.0, -2.0), seed=0):
     return rgb(base), rgb(moved)
 
 
-def test_klt_finds_the_shift_and_skips_starts_far_outside(monkeypatch):
+@pytest.mark.parametrize("native", PATHS)
+def test_klt_finds_the_shift_and_skips_starts_far_outside(monkeypatch, native):
     """Points inside get the shift with weight; a start far outside the target image gets no weight and is never
     handed to Lucas-Kanade, and the backward check sees only forward tracks that succeeded."""
-    op = KLTOperator()
+    op = _operator(native)
     a, b = _textured_pair()
     src, dst = op.prepare(a), op.prepare(b)
     uv = np.array([[100.0, 100.0], [160.0, 120.0], [220.0, 140.0], [150.0, 60.0]])
     guess = uv.copy()
     guess[3] = [-op.outside_margin - 40.0, 60.0]  # a patch whose reprojection left the view
-    calls = []
-    lk = KLTOperator._lk
-    monkeypatch.setattr(KLTOperator, "_lk", lambda self, s, t, p, g, *levels: calls.append(len(p)) or lk(self, s, t, p, g, *levels))
+    calls = _spy_lucas_kanade(monkeypatch, native)
     delta, weight = (a[0] for a in op.correct([src], [dst], uv[None], guess[None]))
     np.testing.assert_allclose((guess + delta)[:3], uv[:3] + [3.0, -2.0], atol=0.1)
     assert (weight[:3] > 0.3).all()
     assert (weight[3] == 0).all() and (delta[3] == 0).all()
-    assert calls == [3, 3]  # forward for the three inside, backward for the three that tracked
+    assert [n for n, _ in calls] == [3, 3]  # forward for the three inside, backward for the three that tracked
 
 
-def test_patches_that_are_not_visible_get_no_weight_and_are_not_tracked(monkeypatch):
+@pytest.mark.parametrize("native", PATHS)
+def test_patches_that_are_not_visible_get_no_weight_and_are_not_tracked(monkeypatch, native):
     """`visible` False (a patch behind the target camera): no weight, no delta, never handed to Lucas-Kanade; the
     visible patches are tracked as without the hint."""
-    op = KLTOperator()
+    op = _operator(native)
     a, b = _textured_pair()
     src, dst = op.prepare(a), op.prepare(b)
     uv = np.array([[100.0, 100.0], [160.0, 120.0], [220.0, 140.0], [150.0, 60.0]])
     visible = np.array([True, False, True, True])
-    calls = []
-    lk = KLTOperator._lk
-    monkeypatch.setattr(KLTOperator, "_lk", lambda self, s, t, p, g, *levels: calls.append(len(p)) or lk(self, s, t, p, g, *levels))
+    calls = _spy_lucas_kanade(monkeypatch, native)
     delta, weight = (x[0] for x in op.correct([src], [dst], uv[None], uv[None], visible=visible[None]))
-    assert calls == [3, 3]
+    assert [n for n, _ in calls] == [3, 3]
     assert (weight[1] == 0).all() and (delta[1] == 0).all()
     plain_delta, plain_weight = (x[0] for x in op.correct([src], [dst], uv[None], uv[None]))
     np.testing.assert_allclose(delta[visible], plain_delta[visible])
     np.testing.assert_allclose(weight[visible], plain_weight[visible])
 
 
-def test_pairs_at_once_give_what_pairs_one_by_one_give():
+@pytest.mark.parametrize("native", PATHS)
+def test_pairs_at_once_give_what_pairs_one_by_one_give(native):
     """The batched call over several pairs of frames equals one call per pair."""
     frames = [_textured_pair(shift=(s, -s), seed=int(s)) for s in (1.0, 2.0, 3.0)]
-    op = serial = KLTOperator()
+    op = serial = _operator(native)
     sources = [op.prepare(a) for a, _ in frames]
     targets = [op.prepare(b) for _, b in frames]
     rng = np.random.default_rng(0)
@@ -107,37 +136,35 @@ def test_high_pass_prefilter_keeps_matches_exact_under_a_brightness_ramp():
     assert errors[16.0] < 0.05 < 0.15 < errors[0.0]
 
 
-def test_the_backward_check_runs_at_the_set_pyramid_levels(monkeypatch):
+@pytest.mark.parametrize("native", PATHS)
+def test_the_backward_check_runs_at_the_set_pyramid_levels(monkeypatch, native):
     """The forward track uses the full pyramid, the backward check (which starts at the patch centre) only
-    `backward_levels`: OpenCV builds both pyramids on every call, which is most of a call's time."""
-    levels = []
-    lk = cv2.calcOpticalFlowPyrLK
-    monkeypatch.setattr(cv2, "calcOpticalFlowPyrLK", lambda *a, **k: levels.append(k["maxLevel"]) or lk(*a, **k))
+    `backward_levels`."""
+    calls = _spy_lucas_kanade(monkeypatch, native)
     a, b = _textured_pair()
     uv = np.array([[[100.0, 100.0], [160.0, 120.0]]])
     for backward in (0, 2):
-        levels.clear()
-        op = KLTOperator(levels=3, backward_levels=backward)
+        calls.clear()
+        op = _operator(native, levels=3, backward_levels=backward)
         delta, weight = op.correct([op.prepare(a)], [op.prepare(b)], uv, uv)
-        assert levels == [3, backward]
+        assert [levels for _, levels in calls] == [3, backward]
         np.testing.assert_allclose(delta[0], [[3.0, -2.0]] * 2, atol=0.1)
         assert (weight > 0.3).all()
 
 
-def test_a_guided_call_tracks_forward_at_the_guided_levels(monkeypatch):
+@pytest.mark.parametrize("native", PATHS)
+def test_a_guided_call_tracks_forward_at_the_guided_levels(monkeypatch, native):
     """A `guided` call (starts already corrected by the target's own matches) runs the forward track at
     `guided_levels`; an unguided one at the full pyramid."""
-    levels = []
-    lk = cv2.calcOpticalFlowPyrLK
-    monkeypatch.setattr(cv2, "calcOpticalFlowPyrLK", lambda *a, **k: levels.append(k["maxLevel"]) or lk(*a, **k))
+    calls = _spy_lucas_kanade(monkeypatch, native)
     a, b = _textured_pair()
     uv = np.array([[[100.0, 100.0], [160.0, 120.0]]])
     start = uv + [[2.6, -1.7]]  # within a pixel of the match (3, -2)
-    op = KLTOperator(levels=3, backward_levels=0, guided_levels=0)
+    op = _operator(native, levels=3, backward_levels=0, guided_levels=0)
     for guided, forward_levels in ((True, 0), (False, 3)):
-        levels.clear()
+        calls.clear()
         delta, weight = op.correct([op.prepare(a)], [op.prepare(b)], uv, start, guided=guided)
-        assert levels == [forward_levels, 0]
+        assert [levels for _, levels in calls] == [forward_levels, 0]
         np.testing.assert_allclose((start + delta)[0], uv[0] + [3.0, -2.0], atol=0.1)
         assert (weight > 0.3).all()
 

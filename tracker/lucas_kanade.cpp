@@ -1,0 +1,290 @@
+// Pyramidal Lucas-Kanade over frames whose pyramids and gradients were built once (`lucas_kanade.frame_pyramid`),
+// so that the many pairs a frame is measured in do not each rebuild both frames' pyramids, as every call of
+// OpenCV's calcOpticalFlowPyrLK does. The iteration is OpenCV's (lkpyramid.cpp): per level the template window and
+// its gradients sampled bilinearly once, a Gauss-Newton step per iteration from the target's bilinear samples, the
+// same minimum-eigenvalue test, stop rules and mean absolute error; OpenCV's call is the reference this is tested
+// against (tests/tracker/test_lucas_kanade.py). It differs in arithmetic (float instead of fixed point) and at the
+// border (samples outside a level are its nearest edge pixel's instead of the reflected ones).
+//
+// A frame: float32 [3, total], rows image, d/dx, d/dy (grey levels a pixel), the levels one after another, level l
+// of size h_l x w_l with h_0 x w_0 the frame's and h_{l+1} = (h_l + 1) / 2 (cv::pyrDown).
+// A pair p: template frame sources[p], searched frame targets[p]; the template (or with `of_target` the searched
+// frame) compared at gain[p] * I + offset[p], saturated to [0, 255] (each pair's brightness change,
+// `tracker.brightness`, as OpenCV would see it in the 8-bit frame changed by it).
+// points [P, M, 2] float32 window centres in the template frame; start [P, M, 2] their starts in the searched frame
+// (NaN: not tracked). Out: end [P, M, 2] (NaN where not tracked), ok [P, M] bool, error [P, M] float32 (the mean
+// absolute difference over the window at the end, grey levels; inf where not ok).
+#include <torch/extension.h>
+
+#include <cmath>
+#include <limits>
+#include <vector>
+
+namespace {
+
+struct Level {
+  const float* image;  // at the level's pixel (0, 0), rows `step` apart, `pad` pixels of border on every side
+  const float* dx;
+  const float* dy;
+  int w, h, step;
+};
+
+std::vector<Level> levels_of(const torch::Tensor& frame, int64_t height, int64_t width, int64_t levels, int64_t pad) {
+  TORCH_CHECK(frame.dtype() == torch::kFloat32 && frame.is_contiguous() && frame.dim() == 2 && frame.size(0) == 3,
+              "lucas_kanade: a frame is a contiguous float32 [3, total] tensor");
+  const int64_t total = frame.size(1);
+  const float* base = frame.data_ptr<float>();
+  std::vector<Level> out;
+  int64_t offset = 0, w = width, h = height;
+  for (int64_t l = 0; l <= levels; ++l) {
+    const int64_t step = w + 2 * pad, size = step * (h + 2 * pad), origin = offset + pad * step + pad;
+    TORCH_CHECK(offset + size <= total, "lucas_kanade: the frame holds fewer pyramid levels than asked for");
+    out.push_back({base + origin, base + total + origin, base + 2 * total + origin, int(w), int(h), int(step)});
+    offset += size;
+    w = (w + 1) / 2;
+    h = (h + 1) / 2;
+  }
+  return out;
+}
+
+// A window: win rows of `stride` samples (win rounded up to 8, so that each row is whole vectors); the columns past
+// win are padding, whose template gradients are zero.
+struct Window {
+  int win, stride;
+};
+constexpr int kMaxStride = 64;
+
+// Samples the window of a level whose top-left corner is at (x, y) into out (win x stride, row major). The caller
+// has checked that the corner lies within the level grown by the window on every side, which its border covers.
+__attribute__((always_inline)) inline void window_at(const float* img, int step, float x, float y, Window q,
+                                                     float* out) {
+  const int ix = int(std::floor(x)), iy = int(std::floor(y));
+  const float a = x - ix, b = y - iy;
+  const float w00 = (1 - a) * (1 - b), w01 = a * (1 - b), w10 = (1 - a) * b, w11 = a * b;
+  for (int r = 0; r < q.win; ++r) {
+    const float* r0 = img + (iy + r) * step + ix;
+    const float* r1 = r0 + step;
+    float* o = out + r * q.stride;
+#pragma omp simd
+    for (int c = 0; c < q.stride; ++c) o[c] = w00 * r0[c] + w01 * r0[c + 1] + w10 * r1[c] + w11 * r1[c + 1];
+  }
+}
+
+// The sums of (J - T) * Tx and (J - T) * Ty over the window of a level (J, bilinear) whose top-left corner is at
+// (x, y), against the template window T and its gradients (checked as for `window_at`); per column across the rows
+// first (whole vectors), then across the columns.
+template <bool kAdjusted>
+__attribute__((always_inline)) inline void mismatch(const float* img, int step, float x, float y, Window q,
+                                                    const float* T, const float* Tx, const float* Ty, float gain,
+                                                    float offset, double& b1, double& b2) {
+  const int ix = int(std::floor(x)), iy = int(std::floor(y));
+  const float a = x - ix, b = y - iy;
+  const float w00 = (1 - a) * (1 - b), w01 = a * (1 - b), w10 = (1 - a) * b, w11 = a * b;
+  float s1[kMaxStride] = {}, s2[kMaxStride] = {};
+  for (int r = 0; r < q.win; ++r) {
+    const float* r0 = img + (iy + r) * step + ix;
+    const float* r1 = r0 + step;
+    const int o = r * q.stride;
+#pragma omp simd
+    for (int c = 0; c < q.stride; ++c) {
+      float j = w00 * r0[c] + w01 * r0[c + 1] + w10 * r1[c] + w11 * r1[c + 1];
+      if (kAdjusted) j = std::min(std::max(gain * j + offset, 0.0f), 255.0f);
+      const float diff = j - T[o + c];
+      s1[c] += diff * Tx[o + c];
+      s2[c] += diff * Ty[o + c];
+    }
+  }
+  float t1 = 0, t2 = 0;
+  for (int c = 0; c < q.stride; ++c) {
+    t1 += s1[c];
+    t2 += s2[c];
+  }
+  b1 = t1;
+  b2 = t2;
+}
+
+// A brightness change gain * grey + offset, saturated to [0, 255].
+struct Brightness {
+  float gain, offset;
+};
+
+struct Track {
+  float x, y;
+  bool ok;
+  float error;
+};
+
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+#define NERFVO_CLONES __attribute__((target_clones("arch=haswell", "default")))
+#else
+#define NERFVO_CLONES
+#endif
+
+// One point: OpenCV's LKTrackerInvoker for one channel, in float (buf: 4 windows' room).
+NERFVO_CLONES Track track_point(const std::vector<Level>& I, const std::vector<Level>& J, float px, float py,
+                                float sx, float sy, int levels, Window q, int iterations, float epsilon2,
+                                Brightness bt, Brightness bs, float min_eigen, float* buf) {
+  const int win = q.win;
+  const float half = (win - 1) * 0.5f;
+  const int n = win * q.stride;
+  float* Iw = buf;
+  float* Ix = Iw + n;
+  float* Iy = Ix + n;
+  float* Jw = Iy + n;
+  bool ok = true;
+  float nx = 0, ny = 0;  // the end's window corner at the current level
+  for (int level = levels; level >= 0; --level) {
+    const float scale = 1.0f / float(1 << level);
+    const Level &Li = I[level], &Lj = J[level];
+    const float cx = px * scale - half, cy = py * scale - half;
+    if (level == levels) {
+      nx = sx * scale - half;
+      ny = sy * scale - half;
+    } else {
+      nx = (nx + half) * 2.0f - half;
+      ny = (ny + half) * 2.0f - half;
+    }
+    const int icx = int(std::floor(cx)), icy = int(std::floor(cy));
+    if (icx < -win || icx >= Li.w || icy < -win || icy >= Li.h) {
+      if (level == 0) ok = false;
+      continue;
+    }
+    window_at(Li.image, Li.step, cx, cy, q, Iw);
+    window_at(Li.dx, Li.step, cx, cy, q, Ix);
+    window_at(Li.dy, Li.step, cx, cy, q, Iy);
+    float a11 = 0, a12 = 0, a22 = 0;
+    for (int r = 0; r < win; ++r) {
+      const int o = r * q.stride;
+      for (int c = win; c < q.stride; ++c) Iw[o + c] = Ix[o + c] = Iy[o + c] = 0.0f;  // the padding columns
+#pragma omp simd reduction(+ : a11, a12, a22)
+      for (int c = 0; c < q.stride; ++c) {  // saturated as an 8-bit image is, where the gradient is lost too
+        const float v = bt.gain * Iw[o + c] + bt.offset, inside = v >= 0.0f && v <= 255.0f ? bt.gain : 0.0f;
+        Iw[o + c] = std::min(std::max(v, 0.0f), 255.0f);
+        Ix[o + c] *= inside;
+        Iy[o + c] *= inside;
+        a11 += Ix[o + c] * Ix[o + c];
+        a12 += Ix[o + c] * Iy[o + c];
+        a22 += Iy[o + c] * Iy[o + c];
+      }
+    }
+    const double A11 = a11, A12 = a12, A22 = a22;
+    // OpenCV's test in its fixed-point units: derivatives 32 times the grey-level ones, sums scaled by 2^-20.
+    const double s11 = A11 / 1024.0, s12 = A12 / 1024.0, s22 = A22 / 1024.0;
+    const double det = s11 * s22 - s12 * s12;
+    const double eigen =
+        (s22 + s11 - std::sqrt((s11 - s22) * (s11 - s22) + 4.0 * s12 * s12)) / (2.0 * win * win);
+    if (eigen < min_eigen || det < std::numeric_limits<float>::epsilon()) {
+      if (level == 0) ok = false;
+      continue;
+    }
+    const double inv = 1.0 / (A11 * A22 - A12 * A12);
+    float pdx = 0, pdy = 0;
+    for (int it = 0; it < iterations; ++it) {
+      const int inx = int(std::floor(nx)), iny = int(std::floor(ny));
+      if (inx < -win || inx >= Lj.w || iny < -win || iny >= Lj.h) {
+        if (level == 0) ok = false;
+        break;
+      }
+      double b1, b2;
+      if (bs.gain == 1.0f && bs.offset == 0.0f)
+        mismatch<false>(Lj.image, Lj.step, nx, ny, q, Iw, Ix, Iy, 1.0f, 0.0f, b1, b2);
+      else
+        mismatch<true>(Lj.image, Lj.step, nx, ny, q, Iw, Ix, Iy, bs.gain, bs.offset, b1, b2);
+      const float ddx = float((A12 * b2 - A22 * b1) * inv), ddy = float((A12 * b1 - A11 * b2) * inv);
+      nx += ddx;
+      ny += ddy;
+      if (ddx * ddx + ddy * ddy <= epsilon2) break;
+      if (it > 0 && std::abs(ddx + pdx) < 0.01f && std::abs(ddy + pdy) < 0.01f) {  // oscillating: halfway back
+        nx -= ddx * 0.5f;
+        ny -= ddy * 0.5f;
+        break;
+      }
+      pdx = ddx;
+      pdy = ddy;
+    }
+    if (!ok) break;
+  }
+  Track t{nx + half, ny + half, ok, std::numeric_limits<float>::infinity()};
+  if (ok) {
+    const Level &Li = I[0], &Lj = J[0];
+    const int inx = int(std::floor(nx)), iny = int(std::floor(ny));
+    if (inx < -win || inx >= Lj.w || iny < -win || iny >= Lj.h) {
+      t.ok = false;
+    } else {
+      window_at(Li.image, Li.step, px - half, py - half, q, Iw);
+      window_at(Lj.image, Lj.step, nx, ny, q, Jw);
+      float total = 0;
+      for (int r = 0; r < win; ++r) {
+        const int o = r * q.stride;
+#pragma omp simd reduction(+ : total)
+        for (int c = 0; c < win; ++c)
+          total += std::abs(std::min(std::max(bs.gain * Jw[o + c] + bs.offset, 0.0f), 255.0f) -
+                            std::min(std::max(bt.gain * Iw[o + c] + bt.offset, 0.0f), 255.0f));
+      }
+      t.error = total / float(win * win);
+    }
+  }
+  return t;
+}
+
+std::vector<torch::Tensor> track_pairs(std::vector<torch::Tensor> sources, std::vector<torch::Tensor> targets,
+                                       int64_t height, int64_t width, int64_t pad, torch::Tensor points, torch::Tensor start,
+                                       torch::Tensor gain, torch::Tensor offset, bool of_target, int64_t levels,
+                                       int64_t window,
+                                       int64_t iterations, double epsilon, double min_eigen,
+                                       int64_t threads) {
+  TORCH_CHECK(points.dtype() == torch::kFloat32 && start.dtype() == torch::kFloat32, "track_pairs: float32 points");
+  TORCH_CHECK(points.dim() == 3 && points.size(2) == 2 && start.sizes() == points.sizes(), "track_pairs: [P, M, 2]");
+  const int64_t P = points.size(0), M = points.size(1);
+  TORCH_CHECK(int64_t(sources.size()) == P && int64_t(targets.size()) == P, "track_pairs: one frame pair per row");
+  TORCH_CHECK(gain.numel() == P && offset.numel() == P, "track_pairs: one gain and offset per pair");
+  points = points.contiguous();
+  start = start.contiguous();
+  auto g = gain.to(torch::kFloat32).contiguous(), o = offset.to(torch::kFloat32).contiguous();
+  auto end = torch::full({P, M, 2}, std::numeric_limits<float>::quiet_NaN(), torch::kFloat32);
+  auto ok = torch::zeros({P, M}, torch::kBool);
+  auto error = torch::full({P, M}, std::numeric_limits<float>::infinity(), torch::kFloat32);
+  const float* pt = points.data_ptr<float>();
+  const float* st = start.data_ptr<float>();
+  float* e = end.data_ptr<float>();
+  bool* k = ok.data_ptr<bool>();
+  float* er = error.data_ptr<float>();
+  const Window q{int(window), int((window + 7) / 8 * 8)};
+  TORCH_CHECK(q.win >= 3 && q.stride <= kMaxStride, "track_pairs: the window's side must be 3 to 64 pixels");
+  TORCH_CHECK(pad >= q.stride + 1,
+              "track_pairs: the pyramids' border must be at least the window rounded up to 8, plus 1");
+  std::vector<std::vector<Level>> I(P), J(P);
+  for (int64_t p = 0; p < P; ++p) {
+    I[p] = levels_of(sources[p], height, width, levels, pad);
+    J[p] = levels_of(targets[p], height, width, levels, pad);
+  }
+  const Brightness same{1.0f, 0.0f};
+  const float* gp = g.data_ptr<float>();
+  const float* op = o.data_ptr<float>();
+  // the points in chunks over `threads` threads (OpenMP; the points are independent, each thread has its windows)
+#pragma omp parallel num_threads(threads > 0 ? int(threads) : 1)
+  {
+    std::vector<float> buf(4 * q.win * q.stride);
+#pragma omp for schedule(dynamic, 16)
+    for (int64_t i = 0; i < P * M; ++i) {
+      const int64_t p = i / M;
+      const float sx = st[2 * i], sy = st[2 * i + 1];
+      if (!std::isfinite(sx) || !std::isfinite(sy) || !std::isfinite(pt[2 * i]) || !std::isfinite(pt[2 * i + 1]))
+        continue;
+      const Track t = track_point(I[p], J[p], pt[2 * i], pt[2 * i + 1], sx, sy, int(levels), q, int(iterations),
+                                  float(epsilon * epsilon), of_target ? same : Brightness{gp[p], op[p]},
+                                  of_target ? Brightness{gp[p], op[p]} : same, float(min_eigen), buf.data());
+      e[2 * i] = t.x;
+      e[2 * i + 1] = t.y;
+      k[i] = t.ok;
+      er[i] = t.error;
+    }
+  }
+  return {end, ok, error};
+}
+
+}  // namespace
+
+PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
+  m.def("track_pairs", &track_pairs, "Pyramidal Lucas-Kanade of P pairs of prebuilt frame pyramids (CPU, float32)");
+}
