@@ -16,8 +16,11 @@
 // absolute difference over the window at the end, grey levels; inf where not ok).
 #include <torch/extension.h>
 
+#include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <limits>
+#include <thread>
 #include <vector>
 
 namespace {
@@ -261,25 +264,33 @@ std::vector<torch::Tensor> track_pairs(std::vector<torch::Tensor> sources, std::
   const Brightness same{1.0f, 0.0f};
   const float* gp = g.data_ptr<float>();
   const float* op = o.data_ptr<float>();
-  // the points in chunks over `threads` threads (OpenMP; the points are independent, each thread has its windows)
-#pragma omp parallel num_threads(threads > 0 ? int(threads) : 1)
-  {
+  // the points in chunks of 16, taken in turn by `threads` threads (this one and threads - 1 started for the call:
+  // no worker is left spinning between calls, beside the dense stage's process on a 2-core machine)
+  const int64_t total = P * M, chunk = 16;
+  std::atomic<int64_t> next{0};
+  auto work = [&]() {
     std::vector<float> buf(4 * q.win * q.stride);
-#pragma omp for schedule(dynamic, 16)
-    for (int64_t i = 0; i < P * M; ++i) {
-      const int64_t p = i / M;
-      const float sx = st[2 * i], sy = st[2 * i + 1];
-      if (!std::isfinite(sx) || !std::isfinite(sy) || !std::isfinite(pt[2 * i]) || !std::isfinite(pt[2 * i + 1]))
-        continue;
-      const Track t = track_point(I[p], J[p], pt[2 * i], pt[2 * i + 1], sx, sy, int(levels), q, int(iterations),
-                                  float(epsilon * epsilon), of_target ? same : Brightness{gp[p], op[p]},
-                                  of_target ? Brightness{gp[p], op[p]} : same, float(min_eigen), buf.data());
-      e[2 * i] = t.x;
-      e[2 * i + 1] = t.y;
-      k[i] = t.ok;
-      er[i] = t.error;
+    for (int64_t begin; (begin = next.fetch_add(chunk)) < total;) {
+      for (int64_t i = begin; i < std::min(begin + chunk, total); ++i) {
+        const int64_t p = i / M;
+        const float sx = st[2 * i], sy = st[2 * i + 1];
+        if (!std::isfinite(sx) || !std::isfinite(sy) || !std::isfinite(pt[2 * i]) || !std::isfinite(pt[2 * i + 1]))
+          continue;
+        const Track t = track_point(I[p], J[p], pt[2 * i], pt[2 * i + 1], sx, sy, int(levels), q, int(iterations),
+                                    float(epsilon * epsilon), of_target ? same : Brightness{gp[p], op[p]},
+                                    of_target ? Brightness{gp[p], op[p]} : same, float(min_eigen), buf.data());
+        e[2 * i] = t.x;
+        e[2 * i + 1] = t.y;
+        k[i] = t.ok;
+        er[i] = t.error;
+      }
     }
-  }
+  };
+  const int64_t helpers = std::min<int64_t>(std::max<int64_t>(threads, 1), (total + chunk - 1) / chunk) - 1;
+  std::vector<std::thread> started;
+  for (int64_t h = 0; h < helpers; ++h) started.emplace_back(work);
+  work();
+  for (auto& thread : started) thread.join();
   return {end, ok, error};
 }
 

@@ -17,7 +17,7 @@ DISABLE_ENV = "NERFVO_LUCAS_KANADE"
 """Set to `torch` to use OpenCV's calls instead of the C++ kernel."""
 EXTENSION = CppExtension(name="nerfvo_lucas_kanade", source=Path(__file__).with_name("lucas_kanade.cpp"),
                          what="C++ Lucas-Kanade kernel", disable_env=DISABLE_ENV,
-                         openmp=True)
+                         flags=("-fopenmp-simd",))
 MIN_EIGEN = 1e-4
 """OpenCV's default `minEigThreshold` (its units: the smaller eigenvalue of the window's gradient matrix over its
 pixel count, the gradients in 1/32 grey levels a pixel, over 2^20)."""
