@@ -3,8 +3,9 @@
 // OpenCV's calcOpticalFlowPyrLK does. The iteration is OpenCV's (lkpyramid.cpp): per level the template window and
 // its gradients sampled bilinearly once, a Gauss-Newton step per iteration from the target's bilinear samples, the
 // same minimum-eigenvalue test, stop rules and mean absolute error; OpenCV's call is the reference this is tested
-// against (tests/tracker/test_lucas_kanade.py). It differs in arithmetic (float instead of fixed point) and at the
-// border (samples outside a level are its nearest edge pixel's instead of the reflected ones).
+// against (tests/tracker/test_lucas_kanade.py). Each level carries OpenCV's border (grey levels reflected, gradients
+// zero); the kernel differs in arithmetic (float instead of fixed point) and, for a brightness-changed frame, in
+// where the gradient is lost to saturation (per pixel here, after the Scharr filter in OpenCV).
 //
 // A frame: float32 [3, total], rows image, d/dx, d/dy (grey levels a pixel), the levels one after another, level l
 // of size h_l x w_l with h_0 x w_0 the frame's and h_{l+1} = (h_l + 1) / 2 (cv::pyrDown).
@@ -111,6 +112,12 @@ struct Brightness {
   float gain, offset;
 };
 
+// Whether a window whose top-left corner is the integer (ix, iy) lies outside a level grown by the window on every
+// side (OpenCV's test: such a point is not tracked at that level).
+inline bool outside(int ix, int iy, int win, const Level& L) {
+  return ix < -win || ix >= L.w || iy < -win || iy >= L.h;
+}
+
 struct Track {
   float x, y;
   bool ok;
@@ -147,8 +154,7 @@ NERFVO_CLONES Track track_point(const std::vector<Level>& I, const std::vector<L
       nx = (nx + half) * 2.0f - half;
       ny = (ny + half) * 2.0f - half;
     }
-    const int icx = int(std::floor(cx)), icy = int(std::floor(cy));
-    if (icx < -win || icx >= Li.w || icy < -win || icy >= Li.h) {
+    if (outside(int(std::floor(cx)), int(std::floor(cy)), win, Li)) {
       if (level == 0) ok = false;
       continue;
     }
@@ -183,8 +189,7 @@ NERFVO_CLONES Track track_point(const std::vector<Level>& I, const std::vector<L
     const double inv = 1.0 / (A11 * A22 - A12 * A12);
     float pdx = 0, pdy = 0;
     for (int it = 0; it < iterations; ++it) {
-      const int inx = int(std::floor(nx)), iny = int(std::floor(ny));
-      if (inx < -win || inx >= Lj.w || iny < -win || iny >= Lj.h) {
+      if (outside(int(std::floor(nx)), int(std::floor(ny)), win, Lj)) {
         if (level == 0) ok = false;
         break;
       }
@@ -210,8 +215,7 @@ NERFVO_CLONES Track track_point(const std::vector<Level>& I, const std::vector<L
   Track t{nx + half, ny + half, ok, std::numeric_limits<float>::infinity()};
   if (ok) {
     const Level &Li = I[0], &Lj = J[0];
-    const int inx = int(std::floor(nx)), iny = int(std::floor(ny));
-    if (inx < -win || inx >= Lj.w || iny < -win || iny >= Lj.h) {
+    if (outside(int(std::floor(nx)), int(std::floor(ny)), win, Lj)) {
       t.ok = false;
     } else {
       window_at(Li.image, Li.step, px - half, py - half, q, Iw);
