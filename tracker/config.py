@@ -85,6 +85,9 @@ class TrackerConfig:
     klt_kernel: bool = True
     """Lucas-Kanade in the C++ kernel over pyramids built once per frame, where it builds (the same iteration as
     OpenCV's); False: OpenCV's calls, which rebuild both frames' pyramids for every pair."""
+    klt_warp: bool = True
+    """With the kernel, each Lucas-Kanade window is warped by its patch's predicted change of scale and turn (the
+    reprojection's Jacobian, the patch facing its camera); False: translated windows, as OpenCV's."""
     forward_backward_px: float = 1.0
     """A correspondence whose forward-backward error exceeds this (pixels) gets no weight."""
     pose_damping: float = 1.0

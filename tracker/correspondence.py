@@ -61,14 +61,48 @@ class CorrespondenceOperator(Protocol):
         """Per-frame work done once (features, pyramids)."""
 
     def correct(self, sources: Sequence[FrameImage], targets: Sequence[FrameImage], uv_source: np.ndarray,
-                uv_reprojected: np.ndarray, guided: bool = False, visible: Optional[np.ndarray] = None
-                ) -> tuple[np.ndarray, np.ndarray]:
+                uv_reprojected: np.ndarray, guided: bool = False, visible: Optional[np.ndarray] = None,
+                warp: Optional[np.ndarray] = None) -> tuple[np.ndarray, np.ndarray]:
         """P pairs of frames (sources[p] -> targets[p]); uv_source (P, M, 2) the patch centres in each source frame,
         uv_reprojected (P, M, 2) their current reprojections in its target frame -> (delta (P, M, 2), weight
         (P, M, 2)): the correspondence is uv_reprojected + delta. `guided`: the reprojections were already corrected
         by the target's own matches (the tracker's guided measurement), so an operator may search nearer to them.
         `visible` (P, M): False for a patch that lies behind the target camera, which gets weight 0 (None: every
-        patch is in front)."""
+        patch is in front). `warp` (P, M, 2, 2): d(uv_target) / d(uv_source) at each patch under the current poses
+        and inverse depths (how its neighbourhood is predicted to scale and turn), given only to an operator whose
+        `warp` attribute is true."""
+
+
+MAX_WARP = 2.0
+"""A patch's window is warped where its predicted change of scale lies within 1 / MAX_WARP and MAX_WARP in every
+direction; elsewhere it is translated (such a patch rarely passes the check either way)."""
+
+
+MIN_WARP_PX = 0.25
+"""A warp that moves no corner of the window by more than this (pixels) is not applied: the window is translated
+(exactly as without warps, and without the cost of sampling it warped)."""
+
+
+def template_warps(jacobian: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """d(uv_target) / d(uv_source) (P, M, 2, 2) -> the kernel's warps (P, M, 2, 2) for the forward track (template in
+    the source frame: its inverse) and the backward check (template in the target frame: itself); the identity where
+    it is not finite, changes scale beyond `MAX_WARP` in any direction or moves the corners of a `window`-pixel window
+    by less than `MIN_WARP_PX`."""
+    finite = np.isfinite(jacobian).all((-1, -2))
+    J = np.where(finite[..., None, None], jacobian, np.eye(2))
+    a, b, c, d = J[..., 0, 0], J[..., 0, 1], J[..., 1, 0], J[..., 1, 1]
+    det = a * d - b * c
+    # the singular values of a 2x2 matrix in closed form: s1^2 + s2^2 = |J|_F^2, s1 s2 = |det|
+    frobenius = a * a + b * b + c * c + d * d
+    root = np.sqrt(np.maximum(frobenius * frobenius - 4.0 * det * det, 0.0))
+    largest, smallest = np.sqrt((frobenius + root) / 2), np.sqrt(np.maximum(frobenius - root, 0.0) / 2)
+    half = (window - 1) / 2  # the largest move of a corner (+-half, +-half) along either axis
+    moved = half * np.maximum(np.abs(a - 1) + np.abs(b), np.abs(c) + np.abs(d - 1))
+    use = finite & (largest <= MAX_WARP) & (smallest >= 1.0 / MAX_WARP) & (moved >= MIN_WARP_PX)
+    backward = np.where(use[..., None, None], J, np.eye(2))
+    det = np.where(use, det, 1.0)
+    forward = np.stack([np.stack([d, -b], -1), np.stack([-c, a], -1)], -2) / det[..., None, None]
+    return np.where(use[..., None, None], forward, np.eye(2)), backward
 
 
 def _within(uv: np.ndarray, w: int, h: int, margin: float = 0.0) -> np.ndarray:
@@ -110,6 +144,9 @@ class KLTOperator:
     native: bool = True
     """Lucas-Kanade in the C++ kernel over pyramids built once per frame (`tracker.lucas_kanade`) where it builds;
     False: OpenCV's calls, which build both frames' pyramids each time."""
+    warp: bool = True
+    """With the kernel: each template window warped by the patch's predicted change of scale and turn (`correct`'s
+    `warp`), within `MAX_WARP`; False (and with OpenCV's calls): translated windows."""
 
     def prepare(self, image_rgb: np.ndarray) -> FrameImage:
         grey = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY)
@@ -152,13 +189,15 @@ class KLTOperator:
         return out.reshape(-1, 2).astype(np.float64), status.reshape(-1).astype(bool), err
 
     def _track_pairs(self, sources: Sequence[FrameImage], targets: Sequence[FrameImage], uv: np.ndarray,
-                     guess: np.ndarray, gain: np.ndarray, offset: np.ndarray, levels: Optional[int] = None):
+                     guess: np.ndarray, gain: np.ndarray, offset: np.ndarray, levels: Optional[int] = None,
+                     jacobian: Optional[np.ndarray] = None):
         """P pairs, uv and guess (P, M, 2), each source frame compared at gain * grey + offset (P,): (forward
         (P, M, 2), forward ok (P, M), error (P, M), backward (P, M, 2), backward ok (P, M)), NaN / False / inf where
         Lucas-Kanade was not run: not from a start over `outside_margin` px outside the target image (a patch that
         has left the view), and the backward check not where the forward track failed (those edges get no weight
         anyway). With every frame's pyramid built (`native`): two calls of the C++ kernel; otherwise one OpenCV call
-        per pair and direction (about 4 us a point plus 0.1-0.4 ms for both frames' pyramids)."""
+        per pair and direction (about 4 us a point plus 0.1-0.4 ms for both frames' pyramids). `jacobian` (P, M, 2, 2)
+        or None: warps the kernel's windows (`template_warps`)."""
         h, w = targets[0].grey.shape
         levels = self.levels if levels is None else levels
         track = _within(guess, w, h, self.outside_margin)
@@ -167,13 +206,15 @@ class KLTOperator:
             kernel = load_lucas_kanade()
             have = min(f.levels for f in frames)
             from_source, from_target = [f.pyramid for f in sources], [f.pyramid for f in targets]
+            warp_forward, warp_backward = (None, None) if jacobian is None else template_warps(jacobian, self.window)
             forward, ok, err = track_pairs(kernel, from_source, from_target, (h, w), uv,
                                            np.where(track[..., None], guess, np.nan), gain, offset,
-                                           min(levels, have), self.window)
+                                           min(levels, have), self.window, warp=warp_forward)
             forward_good = ok & _within(forward, w, h) & np.isfinite(forward).all(-1)
             backward, ok_back, _ = track_pairs(kernel, from_target, from_source, (h, w), forward,
                                                np.where(forward_good[..., None], uv, np.nan), gain, offset,
-                                               min(self.backward_levels, have), self.window, of_target=True)
+                                               min(self.backward_levels, have), self.window, of_target=True,
+                                               warp=warp_backward)
             return forward, forward_good, err, backward, ok_back
         adjusted = [f if (g, o) == (1.0, 0.0) else FrameImage(grey=apply_brightness(f.grey, g, o))
                     for f, g, o in zip(sources, gain, offset)]
@@ -192,10 +233,11 @@ class KLTOperator:
                                                             self.backward_levels)
         return forward, forward_good, err, backward, ok_back
 
-    def correct(self, sources, targets, uv_source, uv_reprojected, guided=False, visible=None):
+    def correct(self, sources, targets, uv_source, uv_reprojected, guided=False, visible=None, warp=None):
         """Lucas-Kanade from the reprojections of the `visible` patches. The brightness fit samples every patch's
         reprojection, the mirrored ones of patches behind the camera included: left out, the tuning half's fast
-        street was tracked worse (docs/decisions.md)."""
+        street was tracked worse (docs/decisions.md). `warp` (P, M, 2, 2): d(uv_target) / d(uv_source) at each patch
+        (`projective.pixel_jacobian_pairs`), which warps its window where `self.warp` (None: translated windows)."""
         P, M = uv_source.shape[:2]
         if P * M == 0:
             return np.zeros((P, M, 2)), np.zeros((P, M, 2))
@@ -206,7 +248,8 @@ class KLTOperator:
         gain, offset = self._exposure_change(sources, targets, uv_source, guess)
         start = guess if visible is None else np.where(visible[..., None], guess, np.nan)  # NaN: not tracked
         forward, forward_good, err, backward, ok_back = self._track_pairs(sources, targets, uv_source, start, gain,
-                                                                          offset, levels)
+                                                                          offset, levels,
+                                                                          warp if self.warp else None)
         fb = np.linalg.norm(backward - uv_source, axis=-1)
         good = forward_good & ok_back & (fb < self.forward_backward_px)
         # (bounded first: LK returns huge or non-finite values for the patches it lost, masked out by `good` anyway)

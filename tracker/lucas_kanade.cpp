@@ -6,6 +6,9 @@
 // against (tests/tracker/test_lucas_kanade.py). Each level carries OpenCV's border (grey levels reflected, gradients
 // zero); the kernel differs in arithmetic (float instead of fixed point) and, for a brightness-changed frame, in
 // where the gradient is lost to saturation (per pixel here, after the Scharr filter in OpenCV).
+// Beyond OpenCV: a point's template window may be warped (`warp`: a 2x2 map per point from offsets in the searched
+// frame to offsets in the template frame, the patch's predicted change of scale and turn), sampled bilinearly at the
+// warped offsets with its gradients taken over those samples; the identity is the translated window, exactly.
 //
 // A frame: float32 [3, total], rows image, d/dx, d/dy (grey levels a pixel), the levels one after another, level l
 // of size h_l x w_l with h_0 x w_0 the frame's and h_{l+1} = (h_l + 1) / 2 (cv::pyrDown).
@@ -13,8 +16,9 @@
 // frame) compared at gain[p] * I + offset[p], saturated to [0, 255] (each pair's brightness change,
 // `tracker.brightness`, as OpenCV would see it in the 8-bit frame changed by it).
 // points [P, M, 2] float32 window centres in the template frame; start [P, M, 2] their starts in the searched frame
-// (NaN: not tracked). Out: end [P, M, 2] (NaN where not tracked), ok [P, M] bool, error [P, M] float32 (the mean
-// absolute difference over the window at the end, grey levels; inf where not ok).
+// (NaN: not tracked); warp empty or [P, M, 2, 2] float32. Out: end [P, M, 2] (NaN where not tracked), ok [P, M]
+// bool, error [P, M] float32 (the mean absolute difference over the window at the end, grey levels; inf where not
+// ok).
 #include <torch/extension.h>
 
 #include <algorithm>
@@ -74,6 +78,56 @@ __attribute__((always_inline)) inline void window_at(const float* img, int step,
   }
 }
 
+// Samples the template window of a level centred at (x, y) under the warp A (2x2, row major: the template frame's
+// offset for each offset in the searched frame) into out, and its gradients along the searched frame's offsets
+// (Scharr, as the pyramid's, over the warped samples; zero where a sample lies outside the level's image, as the
+// pyramid's border has none, so that its reflected grey levels do not pull the match) into out_dx, out_dy
+// (win x stride, row major; the padding columns zero); grid: room for (win + 2)^2 samples. False where the warped
+// window leaves the level's border.
+__attribute__((always_inline)) inline bool warped_window_at(const Level& L, float x, float y, const float* A, Window q, float* out, float* out_dx,
+                             float* out_dy, float* grid) {
+  const int win = q.win, g = win + 2, step = L.step;
+  const float reach = (win - 1) * 0.5f + 1.0f;
+  const float a0 = A[0], a1 = A[1], a2 = A[2], a3 = A[3];
+  const float ex = reach * (std::abs(a0) + std::abs(a1)), ey = reach * (std::abs(a2) + std::abs(a3));
+  const int pad = (step - L.w) / 2;
+  if (!(x - ex >= 1 - pad && x + ex <= L.w + pad - 2 && y - ey >= 1 - pad && y + ey <= L.h + pad - 2)) return false;
+  const float* img = L.image;
+  for (int r = 0; r < g; ++r) {
+    const float oy = r - reach, rx = x + a1 * oy - a0 * reach, ry = y + a3 * oy - a2 * reach;
+    float* o = grid + r * g;
+#pragma omp simd
+    for (int c = 0; c < g; ++c) {
+      const float sx = rx + a0 * c, sy = ry + a2 * c;
+      const float fx = std::floor(sx), fy = std::floor(sy);
+      const float a = sx - fx, b = sy - fy;
+      const int at = int(fy) * step + int(fx);
+      o[c] = (1 - b) * ((1 - a) * img[at] + a * img[at + 1]) + b * ((1 - a) * img[at + step] + a * img[at + step + 1]);
+    }
+  }
+  const float half = reach - 1.0f, right = float(L.w - 1), bottom = float(L.h - 1);
+  for (int r = 0; r < win; ++r) {
+    const float* m = grid + (r + 1) * g + 1;
+    float* o = out + r * q.stride;
+    float* odx = out_dx + r * q.stride;
+    float* ody = out_dy + r * q.stride;
+    const float oy = r - half, rx = x + a1 * oy - a0 * half, ry = y + a3 * oy - a2 * half;
+#pragma omp simd
+    for (int c = 0; c < win; ++c) {
+      const float* k = m + c;
+      const float sx = rx + a0 * c, sy = ry + a2 * c;
+      const float inside = sx >= 0.0f && sx <= right && sy >= 0.0f && sy <= bottom ? 1.0f : 0.0f;
+      o[c] = k[0];
+      odx[c] = inside * (3.0f * (k[1 - g] - k[-1 - g] + k[1 + g] - k[-1 + g]) + 10.0f * (k[1] - k[-1])) *
+               (1.0f / 32.0f);
+      ody[c] = inside * (3.0f * (k[g - 1] - k[-g - 1] + k[g + 1] - k[-g + 1]) + 10.0f * (k[g] - k[-g])) *
+               (1.0f / 32.0f);
+    }
+    for (int c = win; c < q.stride; ++c) o[c] = odx[c] = ody[c] = 0.0f;
+  }
+  return true;
+}
+
 // The sums of (J - T) * Tx and (J - T) * Ty over the window of a level (J, bilinear) whose top-left corner is at
 // (x, y), against the template window T and its gradients (checked as for `window_at`); per column across the rows
 // first (whole vectors), then across the columns.
@@ -118,22 +172,30 @@ inline bool outside(int ix, int iy, int win, const Level& L) {
   return ix < -win || ix >= L.w || iy < -win || iy >= L.h;
 }
 
+// Whether a warp (2x2, row major) is exactly the identity: the window is then sampled translated, as without one.
+inline bool identity(const float* A) { return A[0] == 1.0f && A[1] == 0.0f && A[2] == 0.0f && A[3] == 1.0f; }
+
 struct Track {
   float x, y;
   bool ok;
   float error;
 };
 
-#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
-#define NERFVO_CLONES __attribute__((target_clones("arch=haswell", "default")))
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__) && __GNUC__ >= 12
+// Clones chosen by the processor's instruction sets (x86-64-v3: AVX2, FMA; GCC 12 and later); "arch=haswell" is
+// chosen by the processor's model, so an AMD processor ran the plain build.
+#define NERFVO_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
+#elif defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+#define NERFVO_CLONES __attribute__((target_clones("avx2", "default")))
 #else
 #define NERFVO_CLONES
 #endif
 
-// One point: OpenCV's LKTrackerInvoker for one channel, in float (buf: 4 windows' room).
+// One point: OpenCV's LKTrackerInvoker for one channel, in float, its template window warped by A (2x2, row
+// major; nullptr: translated, as OpenCV's; buf: 5 windows' room and (win + 2)^2 floats).
 NERFVO_CLONES Track track_point(const std::vector<Level>& I, const std::vector<Level>& J, float px, float py,
                                 float sx, float sy, int levels, Window q, int iterations, float epsilon2,
-                                Brightness bt, Brightness bs, float min_eigen, float* buf) {
+                                Brightness bt, Brightness bs, float min_eigen, const float* A, float* buf) {
   const int win = q.win;
   const float half = (win - 1) * 0.5f;
   const int n = win * q.stride;
@@ -141,6 +203,8 @@ NERFVO_CLONES Track track_point(const std::vector<Level>& I, const std::vector<L
   float* Ix = Iw + n;
   float* Iy = Ix + n;
   float* Jw = Iy + n;
+  float* T0 = Jw + n;      // with a warp: the level-0 template window, before any brightness change
+  float* grid = T0 + n;    // with a warp: (win + 2)^2 samples
   bool ok = true;
   float nx = 0, ny = 0;  // the end's window corner at the current level
   for (int level = levels; level >= 0; --level) {
@@ -158,9 +222,16 @@ NERFVO_CLONES Track track_point(const std::vector<Level>& I, const std::vector<L
       if (level == 0) ok = false;
       continue;
     }
-    window_at(Li.image, Li.step, cx, cy, q, Iw);
-    window_at(Li.dx, Li.step, cx, cy, q, Ix);
-    window_at(Li.dy, Li.step, cx, cy, q, Iy);
+    if (A == nullptr) {
+      window_at(Li.image, Li.step, cx, cy, q, Iw);
+      window_at(Li.dx, Li.step, cx, cy, q, Ix);
+      window_at(Li.dy, Li.step, cx, cy, q, Iy);
+    } else if (!warped_window_at(Li, px * scale, py * scale, A, q, Iw, Ix, Iy, grid)) {
+      if (level == 0) ok = false;
+      continue;
+    } else if (level == 0) {
+      std::copy(Iw, Iw + n, T0);
+    }
     float a11 = 0, a12 = 0, a22 = 0;
     for (int r = 0; r < win; ++r) {
       const int o = r * q.stride;
@@ -218,7 +289,10 @@ NERFVO_CLONES Track track_point(const std::vector<Level>& I, const std::vector<L
     if (outside(int(std::floor(nx)), int(std::floor(ny)), win, Lj)) {
       t.ok = false;
     } else {
-      window_at(Li.image, Li.step, px - half, py - half, q, Iw);
+      if (A == nullptr)
+        window_at(Li.image, Li.step, px - half, py - half, q, Iw);
+      else
+        std::copy(T0, T0 + n, Iw);
       window_at(Lj.image, Lj.step, nx, ny, q, Jw);
       float total = 0;
       for (int r = 0; r < win; ++r) {
@@ -236,7 +310,8 @@ NERFVO_CLONES Track track_point(const std::vector<Level>& I, const std::vector<L
 
 std::vector<torch::Tensor> track_pairs(std::vector<torch::Tensor> sources, std::vector<torch::Tensor> targets,
                                        int64_t height, int64_t width, int64_t pad, torch::Tensor points, torch::Tensor start,
-                                       torch::Tensor gain, torch::Tensor offset, bool of_target, int64_t levels,
+                                       torch::Tensor gain, torch::Tensor offset, torch::Tensor warp,
+                                       bool of_target, int64_t levels,
                                        int64_t window,
                                        int64_t iterations, double epsilon, double min_eigen,
                                        int64_t threads) {
@@ -245,8 +320,13 @@ std::vector<torch::Tensor> track_pairs(std::vector<torch::Tensor> sources, std::
   const int64_t P = points.size(0), M = points.size(1);
   TORCH_CHECK(int64_t(sources.size()) == P && int64_t(targets.size()) == P, "track_pairs: one frame pair per row");
   TORCH_CHECK(gain.numel() == P && offset.numel() == P, "track_pairs: one gain and offset per pair");
+  const bool warped = warp.numel() > 0;
+  TORCH_CHECK(!warped || (warp.dtype() == torch::kFloat32 && warp.numel() == P * M * 4),
+              "track_pairs: warp is empty or float32 [P, M, 2, 2]");
   points = points.contiguous();
   start = start.contiguous();
+  warp = warp.contiguous();
+  const float* wp = warped ? warp.data_ptr<float>() : nullptr;
   auto g = gain.to(torch::kFloat32).contiguous(), o = offset.to(torch::kFloat32).contiguous();
   auto end = torch::full({P, M, 2}, std::numeric_limits<float>::quiet_NaN(), torch::kFloat32);
   auto ok = torch::zeros({P, M}, torch::kBool);
@@ -273,7 +353,7 @@ std::vector<torch::Tensor> track_pairs(std::vector<torch::Tensor> sources, std::
   const int64_t total = P * M, chunk = 16;
   std::atomic<int64_t> next{0};
   auto work = [&]() {
-    std::vector<float> buf(4 * q.win * q.stride);
+    std::vector<float> buf(5 * q.win * q.stride + (q.win + 2) * (q.win + 2));
     for (int64_t begin; (begin = next.fetch_add(chunk)) < total;) {
       for (int64_t i = begin; i < std::min(begin + chunk, total); ++i) {
         const int64_t p = i / M;
@@ -282,7 +362,8 @@ std::vector<torch::Tensor> track_pairs(std::vector<torch::Tensor> sources, std::
           continue;
         const Track t = track_point(I[p], J[p], pt[2 * i], pt[2 * i + 1], sx, sy, int(levels), q, int(iterations),
                                     float(epsilon * epsilon), of_target ? same : Brightness{gp[p], op[p]},
-                                    of_target ? Brightness{gp[p], op[p]} : same, float(min_eigen), buf.data());
+                                    of_target ? Brightness{gp[p], op[p]} : same, float(min_eigen),
+                                    warped && !identity(wp + 4 * i) ? wp + 4 * i : nullptr, buf.data());
         e[2 * i] = t.x;
         e[2 * i + 1] = t.y;
         k[i] = t.ok;

@@ -70,18 +70,22 @@ def frame_pyramid(grey: np.ndarray, levels: int, window: int) -> np.ndarray:
 def track_pairs(kernel: ModuleType, sources: Sequence[np.ndarray], targets: Sequence[np.ndarray], shape: tuple[int, int],
                 points: np.ndarray, start: np.ndarray, gain: np.ndarray, offset: np.ndarray, levels: int,
                 window: int, of_target: bool = False, iterations: int = 20, epsilon: float = 0.03,
-                threads: Optional[int] = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                threads: Optional[int] = None, warp: Optional[np.ndarray] = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """P pairs of `frame_pyramid`s (template sources[p], searched targets[p]) of frames of `shape` (H, W), points and
     start (P, M, 2) in pixels (start NaN: not tracked), the template (`of_target`: the searched frame) compared at
     gain[p] * grey + offset[p], saturated to [0, 255] as an 8-bit frame would be ->
     (end (P, M, 2) float64, ok (P, M), error (P, M): the mean absolute window difference at the end, inf where not
     ok), OpenCV's criteria: at most `iterations` steps a level, or a step under `epsilon` pixels; the points spread
-    over `threads` threads (None: as many as OpenCV's calls use, `cv2.getNumThreads()`)."""
+    over `threads` threads (None: as many as OpenCV's calls use, `cv2.getNumThreads()`). `warp` (P, M, 2, 2): the
+    template frame's window offset for each offset in the searched frame (the template window sampled under it, its
+    gradients carried along); None: the identity, a translated window as OpenCV's."""
     import torch
 
     as32 = lambda x: torch.from_numpy(np.ascontiguousarray(x, np.float32))  # noqa: E731
     end, ok, error = kernel.track_pairs([torch.from_numpy(s) for s in sources], [torch.from_numpy(t) for t in targets],
                                         int(shape[0]), int(shape[1]), border(window), as32(points), as32(start), as32(gain),
-                                        as32(offset), bool(of_target), int(levels), int(window), int(iterations), float(epsilon),
+                                        as32(offset), torch.empty(0) if warp is None else as32(warp),
+                                        bool(of_target), int(levels), int(window), int(iterations), float(epsilon),
                                         MIN_EIGEN, cv2.getNumThreads() if threads is None else int(threads))
     return end.numpy().astype(np.float64), ok.numpy(), error.numpy().astype(np.float64)

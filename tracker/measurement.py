@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from tracker.lie import inverse
-from tracker.projective import apply_homography, reproject_pairs, transfer_pairs
+from tracker.projective import apply_homography, pixel_jacobian_pairs, reproject_pairs, transfer_pairs
 from tracker.two_view import relative_rotation, rotate_pixels
 
 ROTATION_EXPLAINS = 0.5
@@ -21,14 +21,18 @@ ROTATION_EXPLAINS = 0.5
 class EdgeMeasurement:
     """The tracker's edge measurement (a mixin of `Tracker`, over its buffers)."""
 
-    def _reprojections(self, pairs: list[tuple[int, int]]) -> tuple[np.ndarray, np.ndarray]:
-        """(len(pairs), M, 2), (len(pairs), M): the current reprojections of the patches of each pair's source slot
-        into its target slot, and whether each lies in front of the target camera."""
+    def _reprojections(self, pairs: list[tuple[int, int]], jacobian: bool = False
+                       ) -> tuple[np.ndarray, np.ndarray, Optional[np.ndarray]]:
+        """(len(pairs), M, 2), (len(pairs), M), (len(pairs), M, 2, 2) or None: the current reprojections of the
+        patches of each pair's source slot into its target slot, whether each lies in front of the target camera,
+        and with `jacobian` the reprojection's d(uv_target) / d(uv_source) (`pixel_jacobian_pairs`)."""
         src = np.array([a for a, _ in pairs])
         dst = np.array([b for _, b in pairs])
         cam_from_world = self.cam_from_world.numpy()
         j_from_i = cam_from_world[dst] @ inverse(self.cam_from_world[src]).numpy()  # (P, 4, 4)
-        return transfer_pairs(j_from_i, self.uv.numpy()[src], self.inv_depth.numpy()[src], self.intrinsics.numpy())
+        uv, inv_depth, intrinsics = self.uv.numpy()[src], self.inv_depth.numpy()[src], self.intrinsics.numpy()
+        guess, in_front = transfer_pairs(j_from_i, uv, inv_depth, intrinsics)
+        return guess, in_front, pixel_jacobian_pairs(j_from_i, uv, inv_depth, intrinsics) if jacobian else None
 
     def _add_edges(self, new: int) -> int:
         """Measures the edges of the new slot (the patches of the last `patch_lifetime` slots into it, its own patches
@@ -66,12 +70,16 @@ class EdgeMeasurement:
         land inside the image."""
         if not pairs:
             return 0, np.zeros((0, self.config.patches_per_frame, 2))
-        guess, in_front = self._reprojections(pairs)  # (P, M, 2), (P, M)
+        # (P, M, 2), (P, M), (P, M, 2, 2) where the operator warps its windows (before initialisation too: there the
+        # flat depths predict a turn, no change of scale)
+        guess, in_front, jacobian = self._reprojections(pairs, jacobian=bool(getattr(self.operator, "warp", False)))
         guided = guided or correction is not None
         if correction is not None:
             guess = apply_homography(correction, guess)
         src, dst = np.array(pairs).T
         hint = {"guided": True} if guided else {}  # (operators without the hints are called as before)
+        if jacobian is not None:
+            hint["warp"] = jacobian
         hidden = not in_front.all()
         if hidden:
             hint["visible"] = in_front

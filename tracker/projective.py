@@ -61,6 +61,25 @@ def transfer_pairs(j_from_i: np.ndarray, uv: np.ndarray, inv_depth: np.ndarray, 
     return uv_j, Z > MIN_DEPTH * inv_depth
 
 
+def pixel_jacobian_pairs(j_from_i: np.ndarray, uv: np.ndarray, inv_depth: np.ndarray, intrinsics: np.ndarray
+                         ) -> np.ndarray:
+    """d(uv_j) / d(uv_i) (P, M, 2, 2) of `reproject_pairs` at a fixed inverse depth (the patch taken as a plane facing
+    camera i): how a patch's neighbourhood in frame i appears in frame j, its change of scale and its turn. Rows: u_j,
+    v_j; columns: u_i, v_i."""
+    fx, fy, cx, cy = intrinsics
+    ray = np.stack([(uv[..., 0] - cx) / fx, (uv[..., 1] - cy) / fy, np.ones(uv.shape[:-1])], -1)  # (P, M, 3)
+    R = j_from_i[:, None, :3, :3]
+    P = (ray[..., None, :] * R).sum(-1) + j_from_i[:, None, :3, 3] * inv_depth[..., None]
+    Z = P[..., 2]
+    iz = 1.0 / np.where(np.abs(Z) < 1e-6, 1e-6, Z)
+    # d(uv_j)/dP (P, M, 2, 3) times dP/d(uv_i) = R's first two columns over fx, fy
+    du = np.stack([fx * iz, np.zeros_like(iz), -fx * P[..., 0] * iz * iz], -1)
+    dv = np.stack([np.zeros_like(iz), fy * iz, -fy * P[..., 1] * iz * iz], -1)
+    d_point = np.stack([du, dv], -2)
+    d_ray = R[..., :, :2] * np.array([1.0 / fx, 1.0 / fy])  # (P, 1, 3, 2)
+    return d_point @ d_ray
+
+
 def target_jacobians(point_j: torch.Tensor, t_ji: torch.Tensor, intrinsics: torch.Tensor):
     """Jacobians of uv_j, in closed form, for a left perturbation T_j <- Exp(xi) T_j of cam_from_world_j (xi = (v, w))
     and for the inverse depth.

@@ -57,7 +57,7 @@ class Tracker(EdgeMeasurement, WindowOptimisation, SlidingWindow):
             config.klt_window, config.klt_levels, config.forward_backward_px,
             backward_levels=config.klt_backward_levels, guided_levels=config.klt_guided_levels,
             smooth_sigma=config.klt_smooth_sigma, highpass_sigma=config.klt_highpass_sigma,
-            brightness=config.klt_brightness, native=config.klt_kernel)
+            brightness=config.klt_brightness, native=config.klt_kernel, warp=config.klt_warp)
         self.rng = np.random.default_rng(config.seed)
         B, M = config.removal_window + 1, config.patches_per_frame
         self.capacity = B

@@ -66,7 +66,7 @@ class ExactOperator(KLTOperator):
     """Each patch centre's true reprojection, weight 1 where it lands in the target image."""
 
     def __init__(self):
-        super().__init__()
+        super().__init__(warp=False)  # it measures no windows, so it is given no Jacobians
         self.frames = 0
 
     def prepare(self, image_rgb):
