@@ -13,14 +13,6 @@ from tracker.lucas_kanade import DISABLE_ENV, EXTENSION, border, frame_pyramid, 
 CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03)
 
 
-@pytest.fixture(scope="module")
-def kernel():
-    module = load_lucas_kanade()
-    if module is None:
-        pytest.skip("the C++ Lucas-Kanade kernel did not build")
-    return module
-
-
 def _frames(seed=0, shift=(2.4, -1.3), size=(240, 320)):
     """A textured grey frame (smooth noise with edges) and the same moved by `shift` pixels, uint8."""
     rng = np.random.default_rng(seed)

@@ -11,16 +11,8 @@ import torch
 
 from tracker.correspondence import MAX_WARP, MIN_WARP_PX, KLTOperator, template_warps
 from tracker.lie import se3_exp
-from tracker.lucas_kanade import frame_pyramid, load_lucas_kanade, track_pairs
+from tracker.lucas_kanade import frame_pyramid, track_pairs
 from tracker.projective import pixel_jacobian_pairs, reproject_pairs
-
-
-@pytest.fixture(scope="module")
-def kernel():
-    module = load_lucas_kanade()
-    if module is None:
-        pytest.skip("the C++ Lucas-Kanade kernel did not build")
-    return module
 
 
 def _texture(seed=0, size=(240, 320)):
