@@ -71,3 +71,14 @@ def shared_data(name: str) -> Path:
     if not path.is_dir():
         pytest.skip(f"{path} is absent (the shared data is not beside this checkout)")
     return path
+
+
+@pytest.fixture(scope="module")
+def kernel():
+    """The tracker's C++ Lucas-Kanade kernel (`tracker.lucas_kanade`); the test is skipped where it did not build."""
+    from tracker.lucas_kanade import load_lucas_kanade
+
+    module = load_lucas_kanade()
+    if module is None:
+        pytest.skip("the C++ Lucas-Kanade kernel did not build")
+    return module
