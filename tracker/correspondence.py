@@ -237,7 +237,7 @@ class KLTOperator:
         """Lucas-Kanade from the reprojections of the `visible` patches. The brightness fit samples every patch's
         reprojection, the mirrored ones of patches behind the camera included: left out, the tuning half's fast
         street was tracked worse (docs/decisions.md). `warp` (P, M, 2, 2): d(uv_target) / d(uv_source) at each patch
-        (`projective.pixel_jacobian_pairs`), which warps its window where `self.warp` (None: translated windows)."""
+        (`projective.transfer_pairs_with_jacobian`), which warps its window where `self.warp` (None: translated windows)."""
         P, M = uv_source.shape[:2]
         if P * M == 0:
             return np.zeros((P, M, 2)), np.zeros((P, M, 2))

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from tracker.lie import inverse
-from tracker.projective import apply_homography, pixel_jacobian_pairs, reproject_pairs, transfer_pairs
+from tracker.projective import apply_homography, reproject_pairs, transfer_pairs, transfer_pairs_with_jacobian
 from tracker.two_view import relative_rotation, rotate_pixels
 
 ROTATION_EXPLAINS = 0.5
@@ -25,14 +25,15 @@ class EdgeMeasurement:
                        ) -> tuple[np.ndarray, np.ndarray, Optional[np.ndarray]]:
         """(len(pairs), M, 2), (len(pairs), M), (len(pairs), M, 2, 2) or None: the current reprojections of the
         patches of each pair's source slot into its target slot, whether each lies in front of the target camera,
-        and with `jacobian` the reprojection's d(uv_target) / d(uv_source) (`pixel_jacobian_pairs`)."""
+        and with `jacobian` the reprojection's d(uv_target) / d(uv_source) (`transfer_pairs_with_jacobian`)."""
         src = np.array([a for a, _ in pairs])
         dst = np.array([b for _, b in pairs])
         cam_from_world = self.cam_from_world.numpy()
         j_from_i = cam_from_world[dst] @ inverse(self.cam_from_world[src]).numpy()  # (P, 4, 4)
         uv, inv_depth, intrinsics = self.uv.numpy()[src], self.inv_depth.numpy()[src], self.intrinsics.numpy()
-        guess, in_front = transfer_pairs(j_from_i, uv, inv_depth, intrinsics)
-        return guess, in_front, pixel_jacobian_pairs(j_from_i, uv, inv_depth, intrinsics) if jacobian else None
+        if jacobian:
+            return transfer_pairs_with_jacobian(j_from_i, uv, inv_depth, intrinsics)
+        return (*transfer_pairs(j_from_i, uv, inv_depth, intrinsics), None)
 
     def _add_edges(self, new: int) -> int:
         """Measures the edges of the new slot (the patches of the last `patch_lifetime` slots into it, its own patches

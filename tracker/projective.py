@@ -48,36 +48,43 @@ def reproject_pairs(j_from_i: np.ndarray, uv: np.ndarray, inv_depth: np.ndarray,
     return transfer_pairs(j_from_i, uv, inv_depth, intrinsics)[0]
 
 
-def transfer_pairs(j_from_i: np.ndarray, uv: np.ndarray, inv_depth: np.ndarray, intrinsics: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """`reproject_pairs` and whether each point lies in front of camera j: (uv_j (P, M, 2), in_front (P, M)), in
-    front where its depth in j exceeds MIN_DEPTH (as bundle adjustment counts an edge)."""
+def _points_in_target(j_from_i: np.ndarray, uv: np.ndarray, inv_depth: np.ndarray, intrinsics: np.ndarray
+                      ) -> np.ndarray:
+    """(P, M, 3) each patch point in camera j, scaled by its inverse depth in i: R ray + t d."""
     fx, fy, cx, cy = intrinsics
     ray = np.stack([(uv[..., 0] - cx) / fx, (uv[..., 1] - cy) / fy, np.ones(uv.shape[:-1])], -1)  # (P, M, 3)
-    P = ray @ np.swapaxes(j_from_i[:, :3, :3], -1, -2) + j_from_i[:, None, :3, 3] * inv_depth[..., None]
+    return ray @ np.swapaxes(j_from_i[:, :3, :3], -1, -2) + j_from_i[:, None, :3, 3] * inv_depth[..., None]
+
+
+def _project_pairs(P: np.ndarray, inv_depth: np.ndarray, intrinsics: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    fx, fy, cx, cy = intrinsics
     Z = P[..., 2]
     Zs = np.where(np.abs(Z) < 1e-6, 1e-6, Z)
     uv_j = np.stack([fx * P[..., 0] / Zs + cx, fy * P[..., 1] / Zs + cy], -1)
     return uv_j, Z > MIN_DEPTH * inv_depth
 
 
-def pixel_jacobian_pairs(j_from_i: np.ndarray, uv: np.ndarray, inv_depth: np.ndarray, intrinsics: np.ndarray
-                         ) -> np.ndarray:
-    """d(uv_j) / d(uv_i) (P, M, 2, 2) of `reproject_pairs` at a fixed inverse depth (the patch taken as a plane facing
-    camera i): how a patch's neighbourhood in frame i appears in frame j, its change of scale and its turn. Rows: u_j,
-    v_j; columns: u_i, v_i."""
-    fx, fy, cx, cy = intrinsics
-    ray = np.stack([(uv[..., 0] - cx) / fx, (uv[..., 1] - cy) / fy, np.ones(uv.shape[:-1])], -1)  # (P, M, 3)
-    R = j_from_i[:, None, :3, :3]
-    P = (ray[..., None, :] * R).sum(-1) + j_from_i[:, None, :3, 3] * inv_depth[..., None]
-    Z = P[..., 2]
-    iz = 1.0 / np.where(np.abs(Z) < 1e-6, 1e-6, Z)
+def transfer_pairs(j_from_i: np.ndarray, uv: np.ndarray, inv_depth: np.ndarray, intrinsics: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """`reproject_pairs` and whether each point lies in front of camera j: (uv_j (P, M, 2), in_front (P, M)), in
+    front where its depth in j exceeds MIN_DEPTH (as bundle adjustment counts an edge)."""
+    return _project_pairs(_points_in_target(j_from_i, uv, inv_depth, intrinsics), inv_depth, intrinsics)
+
+
+def transfer_pairs_with_jacobian(j_from_i: np.ndarray, uv: np.ndarray, inv_depth: np.ndarray, intrinsics: np.ndarray
+                                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`transfer_pairs` and its d(uv_j) / d(uv_i) (P, M, 2, 2) at a fixed inverse depth (the patch taken as a plane
+    facing camera i): how a patch's neighbourhood in frame i appears in frame j, its change of scale and its turn.
+    Rows: u_j, v_j; columns: u_i, v_i."""
+    fx, fy = intrinsics[0], intrinsics[1]
+    P = _points_in_target(j_from_i, uv, inv_depth, intrinsics)
+    uv_j, in_front = _project_pairs(P, inv_depth, intrinsics)
+    iz = 1.0 / np.where(np.abs(P[..., 2]) < 1e-6, 1e-6, P[..., 2])
     # d(uv_j)/dP (P, M, 2, 3) times dP/d(uv_i) = R's first two columns over fx, fy
     du = np.stack([fx * iz, np.zeros_like(iz), -fx * P[..., 0] * iz * iz], -1)
     dv = np.stack([np.zeros_like(iz), fy * iz, -fy * P[..., 1] * iz * iz], -1)
-    d_point = np.stack([du, dv], -2)
-    d_ray = R[..., :, :2] * np.array([1.0 / fx, 1.0 / fy])  # (P, 1, 3, 2)
-    return d_point @ d_ray
+    d_ray = j_from_i[:, None, :3, :2] * np.array([1.0 / fx, 1.0 / fy])  # (P, 1, 3, 2)
+    return uv_j, in_front, np.stack([du, dv], -2) @ d_ray
 
 
 def target_jacobians(point_j: torch.Tensor, t_ji: torch.Tensor, intrinsics: torch.Tensor):

@@ -1,4 +1,4 @@
-"""Warped Lucas-Kanade windows: the reprojection's pixel Jacobian (`projective.pixel_jacobian_pairs`), the warps made
+"""Warped Lucas-Kanade windows: the reprojection's pixel Jacobian (`projective.transfer_pairs_with_jacobian`), the warps made
 from it (`correspondence.template_warps`), and the kernel tracking with them (`lucas_kanade.track_pairs(warp=...)`)
 where a patch's neighbourhood changes scale or turns between frames."""
 
@@ -12,7 +12,7 @@ import torch
 from tracker.correspondence import MAX_WARP, MIN_WARP_PX, KLTOperator, template_warps
 from tracker.lie import se3_exp
 from tracker.lucas_kanade import frame_pyramid, track_pairs
-from tracker.projective import pixel_jacobian_pairs, reproject_pairs
+from tracker.projective import reproject_pairs, transfer_pairs, transfer_pairs_with_jacobian
 
 
 def _texture(seed=0, size=(240, 320)):
@@ -32,13 +32,16 @@ def _warped_pair(scale: float, degrees: float, seed=0):
 
 
 def test_the_pixel_jacobian_is_the_reprojections_derivative():
-    """d(uv_j) / d(uv_i) at a fixed inverse depth equals central differences of `reproject_pairs`."""
+    """d(uv_j) / d(uv_i) at a fixed inverse depth equals central differences of `reproject_pairs`; the
+    reprojections beside it are `transfer_pairs`'."""
     rng = np.random.default_rng(0)
     j_from_i = np.stack([se3_exp(torch.from_numpy(rng.normal(0, 0.2, (1, 6))))[0].numpy() for _ in range(3)])
     uv = rng.uniform([0, 0], [320, 240], (3, 20, 2))
     inv_depth = rng.uniform(0.2, 1.0, (3, 20))
     intrinsics = np.array([200.0, 210.0, 160.0, 120.0])
-    jacobian = pixel_jacobian_pairs(j_from_i, uv, inv_depth, intrinsics)
+    uv_j, in_front, jacobian = transfer_pairs_with_jacobian(j_from_i, uv, inv_depth, intrinsics)
+    for x, y in zip((uv_j, in_front), transfer_pairs(j_from_i, uv, inv_depth, intrinsics)):
+        np.testing.assert_array_equal(x, y)
     e = 1e-5
     columns = [(reproject_pairs(j_from_i, uv + step, inv_depth, intrinsics)
                 - reproject_pairs(j_from_i, uv - step, inv_depth, intrinsics)) / (2 * e)
@@ -47,7 +50,7 @@ def test_the_pixel_jacobian_is_the_reprojections_derivative():
     # moving straight ahead by a tenth of the depth, a patch grows by 1 / 0.9 in both directions
     forward = np.eye(4)[None].copy()
     forward[0, 2, 3] = -0.1
-    grown = pixel_jacobian_pairs(forward, np.array([[[160.0, 120.0]]]), np.ones((1, 1)), intrinsics)
+    grown = transfer_pairs_with_jacobian(forward, np.array([[[160.0, 120.0]]]), np.ones((1, 1)), intrinsics)[2]
     np.testing.assert_allclose(grown[0, 0], np.eye(2) / 0.9)
 
 
