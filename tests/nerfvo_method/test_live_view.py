@@ -81,6 +81,10 @@ def test_streamed_keyframes_appear_in_the_viewer(sequence40, tmp_path):
     trainer = config.setup(local_rank=0, world_size=1)
     trainer.setup()
     server = trainer.viewer_state.viser_server
+    # Chromium's virtual time runs its 20 s budget in about half a second of real time, so the page stays connected
+    # for well under a second: the connection is recorded when it opens, not looked for by polling.
+    connections = []
+    server.on_client_connect(lambda client: connections.append(client.client_id))
     errors = []
 
     def train():
@@ -94,11 +98,10 @@ def test_streamed_keyframes_appear_in_the_viewer(sequence40, tmp_path):
     shot = tmp_path / "viewer.png"
     browser = subprocess.Popen([chromium, *CHROMIUM_FLAGS, f"--screenshot={shot}", "--virtual-time-budget=20000",
                                 f"http://127.0.0.1:{port}"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    counts, connected = [], False
+    counts = []
     deadline = time.monotonic() + 240
     while thread.is_alive() and time.monotonic() < deadline:
         counts.append(len(_frustums(server)))
-        connected |= len(server.get_clients()) > 0
         time.sleep(0.2)
     thread.join(timeout=5)
     try:
@@ -125,7 +128,8 @@ def test_streamed_keyframes_appear_in_the_viewer(sequence40, tmp_path):
     if browser.returncode != 0 and not shot.exists():
         output = browser.stdout.read().decode(errors="replace")
         pytest.skip(f"chromium could not run on this machine (exit {browser.returncode}): {output[-800:]}")
-    assert connected, "the browser never connected to the viewer"
+    assert connections, ("the browser never connected to the viewer: "
+                         + browser.stdout.read().decode(errors="replace")[-2000:])
     image = cv2.imread(str(shot))
     assert image is not None, browser.stdout.read().decode(errors="replace")[-2000:]
     assert image.std() > 5  # not a blank page
