@@ -70,7 +70,7 @@ class CorrespondenceOperator(Protocol):
         `visible` (P, M): False for a patch that lies behind the target camera, which gets weight 0 (None: every
         patch is in front). `warp` (P, M, 2, 2): d(uv_target) / d(uv_source) at each patch under the current poses
         and inverse depths (how its neighbourhood is predicted to scale and turn), given only to an operator whose
-        `warp` attribute is true."""
+        `warps_windows` attribute is true."""
 
 
 MAX_WARP = 2.0
@@ -147,6 +147,12 @@ class KLTOperator:
     warp: bool = True
     """With the kernel: each template window warped by the patch's predicted change of scale and turn (`correct`'s
     `warp`), within `MAX_WARP`; False (and with OpenCV's calls): translated windows."""
+
+    @property
+    def warps_windows(self) -> bool:
+        """True where `correct` uses the `warp` it is given: `warp` set and the kernel built (OpenCV's calls track
+        translated windows, so the measurement need not compute the Jacobians for them)."""
+        return self.warp and self.native and load_lucas_kanade() is not None
 
     def prepare(self, image_rgb: np.ndarray) -> FrameImage:
         grey = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY)

@@ -73,7 +73,8 @@ class EdgeMeasurement:
             return 0, np.zeros((0, self.config.patches_per_frame, 2))
         # (P, M, 2), (P, M), (P, M, 2, 2) where the operator warps its windows (before initialisation too: there the
         # flat depths predict a turn, no change of scale)
-        guess, in_front, jacobian = self._reprojections(pairs, jacobian=bool(getattr(self.operator, "warp", False)))
+        warps = bool(getattr(self.operator, "warps_windows", False))
+        guess, in_front, jacobian = self._reprojections(pairs, jacobian=warps)
         guided = guided or correction is not None
         if correction is not None:
             guess = apply_homography(correction, guess)

@@ -162,3 +162,35 @@ def test_a_warped_window_at_the_frame_border_is_not_pulled_by_the_reflected_bord
     distance = np.linalg.norm(end[0] - truth, axis=1)
     # (with the reflected border's gradients: 0.07 px median, 0.27 px at the 95th percentile)
     assert ok[0].mean() > 0.9 and np.percentile(distance[ok[0]], 95) < 0.1, np.percentile(distance[ok[0]], [50, 95])
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_the_measurement_computes_jacobians_only_for_windows_that_are_warped(kernel, native):
+    """The tracker gives `correct` a `warp` only where the operator's windows use it (`warps_windows`): with the
+    kernel, not with OpenCV's calls (`native=False`), which track translated windows."""
+    from tracker.config import TrackerConfig
+    from tracker.tracker import Tracker
+
+    class Recording(KLTOperator):
+        def correct(self, sources, targets, uv_source, uv_reprojected, guided=False, visible=None, warp=None):
+            self.warps.append(warp)
+            return super().correct(sources, targets, uv_source, uv_reprojected, guided, visible, warp)
+
+    operator = Recording(native=native)
+    operator.warps = []
+    assert operator.warps_windows == native and not KLTOperator(warp=False).warps_windows
+    tracker = Tracker(TrackerConfig(), [200.0, 200.0, 160.0, 120.0], operator=operator)
+    M = tracker.config.patches_per_frame
+    a, b, _ = _warped_pair(1.05, 2.0)
+    tracker.n = 2
+    tracker.frame_index[:2] = [0, 1]
+    tracker.images[:2] = [operator.prepare(np.repeat(g[..., None], 3, 2)) for g in (a, b)]
+    tracker.uv[0] = torch.from_numpy(np.random.default_rng(0).uniform([40, 40], [280, 200], (M, 2)))
+    tracker.inv_depth[0] = 0.5
+    tracker.cam_from_world[1, :3, :3] = torch.from_numpy(cv2.Rodrigues(np.array([0.0, 0.0, 0.03]))[0])
+    tracker._measure([(0, 1)])
+    assert len(operator.warps) == 1
+    if native:
+        assert operator.warps[0].shape == (1, M, 2, 2) and np.isfinite(operator.warps[0]).all()
+    else:
+        assert operator.warps[0] is None
