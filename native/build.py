@@ -5,12 +5,13 @@ import sys
 
 
 def main() -> int:
+    from nerfvo_method.dense.mvs import EXTENSION as plane_sweep
     from nerfvo_method.hashgrid.extension import EXTENSION as hashgrid
     from tracker.lucas_kanade import EXTENSION as lucas_kanade
     from tracker.native_kernels import EXTENSION as tracker_kernels
 
     failed = 0
-    for extension in (hashgrid, tracker_kernels, lucas_kanade):
+    for extension in (hashgrid, tracker_kernels, lucas_kanade, plane_sweep):
         module = extension.load(verbose=False)
         if module is None:
             print(f"nerfvo: the {extension.what} did not build; its torch code will run instead", file=sys.stderr)

@@ -2,14 +2,31 @@
 
 Fronto-parallel planes uniform in inverse depth over the range of the patch depths; ZNCC over a small window,
 averaged over the views that see the pixel; winner-take-all with parabolic sub-plane refinement; confidence from the
-matching score, cost uniqueness and image texture."""
+matching score, cost uniqueness and image texture. The cost volume comes from a C++ kernel (`plane_sweep.cpp`) where
+it builds, else from OpenCV and numpy (`cost_volume_reference`, its definition)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+from typing import Optional
 
 import cv2
 import numpy as np
+
+from native.extension import CppExtension
+
+DISABLE_ENV = "NERFVO_PLANE_SWEEP"
+"""Set to `torch` to build the cost volume with OpenCV and numpy (`cost_volume_reference`) instead of the C++ kernel."""
+EXTENSION = CppExtension(name="nerfvo_plane_sweep", source=Path(__file__).with_name("plane_sweep.cpp"),
+                         what="C++ plane-sweep kernel", disable_env=DISABLE_ENV,
+                         flags=("-fno-math-errno",))
+
+
+def load_plane_sweep(verbose: bool = False) -> Optional[ModuleType]:
+    """The compiled cost-volume kernel (`plane_sweep.cpp`), or None where it cannot build."""
+    return EXTENSION.load(verbose)
 
 
 @dataclass(frozen=True)
@@ -37,31 +54,32 @@ def _box(x: np.ndarray, k: int) -> np.ndarray:
     return cv2.boxFilter(x, -1, (k, k), normalize=True, borderType=cv2.BORDER_REFLECT)
 
 
-def plane_sweep(reference: np.ndarray, sources: list[np.ndarray], K: np.ndarray, ref_from_src: list[np.ndarray],
-                depth_range: tuple[float, float], config: MVSConfig = MVSConfig()):
-    """reference: (H, W) float32 grey; sources: grey images; K (3, 3); ref_from_src: (4, 4) each.
-
-    Returns depth (H, W) float32 (0 where not confident) and confidence (H, W) bool."""
-    h, w = reference.shape
-    k = config.window
-    mu_r = _box(reference, k)
-    var_r = np.maximum(_box(reference * reference, k) - mu_r * mu_r, 0)
-    std_r = np.sqrt(var_r)
+def plane_homographies(K: np.ndarray, ref_from_src: list[np.ndarray], inv_depths: np.ndarray) -> np.ndarray:
+    """(P, S, 3, 3): for each plane z = 1 / inv_depths[p] of the reference camera and each source, the homography
+    from reference pixels to source pixels, K (R + t e3^T inv_d) K^-1 with (R, t) the source-from-reference motion."""
     K_inv = np.linalg.inv(K)
-    inv_depths = np.linspace(1.0 / depth_range[1], 1.0 / depth_range[0], config.planes)
-    # Points on the plane z = d of the reference camera map into a source by H = K (R + t e3^T / d) K^-1
-    # = rotation + (1 / d) translation, (R, t) the source-from-reference motion: both parts once per source.
-    parts = []
+    rotation, translation = [], []
     for T in ref_from_src:
         src_from_ref = np.linalg.inv(T)
         R, t = src_from_ref[:3, :3], src_from_ref[:3, 3:4]
-        parts.append((K @ R @ K_inv, K @ t @ np.array([[0.0, 0.0, 1.0]]) @ K_inv))
-    cost = np.full((config.planes, h, w), 2.0, np.float32)
-    for p, inv_d in enumerate(inv_depths):
+        rotation.append(K @ R @ K_inv)
+        translation.append(K @ t @ np.array([[0.0, 0.0, 1.0]]) @ K_inv)
+    return np.asarray(rotation)[None] + np.asarray(inv_depths)[:, None, None, None] * np.asarray(translation)[None]
+
+
+def cost_volume_reference(reference: np.ndarray, sources: list[np.ndarray], homographies: np.ndarray,
+                          window: int) -> np.ndarray:
+    """(P, H, W) float32 mean (1 - ZNCC) over the sources valid in the whole window (2 where none is), from OpenCV's
+    warps and box filters: the definition the C++ kernel is tested against."""
+    h, w = reference.shape
+    k = window
+    mu_r = _box(reference, k)
+    std_r = np.sqrt(np.maximum(_box(reference * reference, k) - mu_r * mu_r, 0))
+    cost = np.full((len(homographies), h, w), 2.0, np.float32)
+    for p, per_source in enumerate(homographies):
         total = np.zeros((h, w), np.float32)
         count = np.zeros((h, w), np.float32)
-        for src, (rotation, translation) in zip(sources, parts):
-            H = rotation + inv_d * translation
+        for src, H in zip(sources, per_source):
             warped = cv2.warpPerspective(src, H, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                          borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0)
             valid = cv2.warpPerspective(np.ones_like(src), H, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
@@ -74,6 +92,36 @@ def plane_sweep(reference: np.ndarray, sources: list[np.ndarray], K: np.ndarray,
             total += np.where(inside, 1.0 - zncc, 0.0)
             count += inside
         cost[p] = np.where(count > 0, total / np.maximum(count, 1), 2.0)
+    return cost
+
+
+def cost_volume(reference: np.ndarray, sources: list[np.ndarray], homographies: np.ndarray, window: int,
+                threads: Optional[int] = None) -> np.ndarray:
+    """`cost_volume_reference`'s (P, H, W) cost volume from the C++ kernel over `threads` threads (None: as many as
+    OpenCV's calls use), or from the reference where the kernel did not build."""
+    kernel = load_plane_sweep()
+    if kernel is None:
+        return cost_volume_reference(reference, sources, homographies, window)
+    import torch
+
+    as32 = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
+    return kernel.cost_volume(as32(reference), as32(np.stack(sources)),
+                              torch.from_numpy(np.ascontiguousarray(homographies, dtype=np.float64)), int(window),
+                              cv2.getNumThreads() if threads is None else int(threads)).numpy()
+
+
+def plane_sweep(reference: np.ndarray, sources: list[np.ndarray], K: np.ndarray, ref_from_src: list[np.ndarray],
+                depth_range: tuple[float, float], config: MVSConfig = MVSConfig(), reference_cost: bool = False):
+    """reference: (H, W) float32 grey; sources: grey images; K (3, 3); ref_from_src: (4, 4) each. `reference_cost`:
+    the cost volume from `cost_volume_reference` rather than the kernel.
+
+    Returns depth (H, W) float32 (0 where not confident) and confidence (H, W) bool."""
+    h, w = reference.shape
+    k = config.window
+    std_r = np.sqrt(np.maximum(_box(reference * reference, k) - _box(reference, k) ** 2, 0))
+    inv_depths = np.linspace(1.0 / depth_range[1], 1.0 / depth_range[0], config.planes)
+    homographies = plane_homographies(K, ref_from_src, inv_depths)
+    cost = (cost_volume_reference if reference_cost else cost_volume)(reference, sources, homographies, k)
     best = np.argmin(cost, 0)
     rows, cols = np.mgrid[0:h, 0:w]
     c0 = cost[best, rows, cols]

@@ -1,0 +1,91 @@
+"""The plane sweep's cost volume from the C++ kernel (`mvs.cost_volume`) against its OpenCV and numpy definition
+(`mvs.cost_volume_reference`), and the whole sweep recovering a textured plane's depth along either path."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from nerfvo_method.dense import mvs
+
+
+@pytest.fixture(scope="module")
+def plane_sweep_kernel():
+    module = mvs.load_plane_sweep()
+    if module is None:
+        pytest.skip("the C++ plane-sweep kernel did not build")
+    return module
+
+
+def _texture(seed: int, shape=(60, 80)) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return cv2.GaussianBlur(rng.uniform(0, 255, shape).astype(np.float32), (0, 0), 1.5)
+
+
+def _textured(reference: np.ndarray) -> np.ndarray:
+    """Pixels whose window has grey-level spread (the others are never confident: `MVSConfig.min_texture`)."""
+    std = np.sqrt(np.maximum(mvs._box(reference * reference, 9) - mvs._box(reference, 9) ** 2, 0))
+    return std >= mvs.MVSConfig().min_texture
+
+
+def _translations(shifts, sources: int) -> np.ndarray:
+    H = np.zeros((len(shifts), sources, 3, 3))
+    for p, (dx, dy) in enumerate(shifts):
+        for s in range(sources):
+            H[p, s] = [[1.0, 0.0, dx + s], [0.0, 1.0, dy - s], [0.0, 0.0, 1.0]]
+    return H
+
+
+def test_the_kernel_is_the_reference_where_no_sample_falls_between_pixels(plane_sweep_kernel):
+    """Whole-pixel shifts, some past the border: no interpolation, so validity, the reflected window sums, ZNCC
+    and the average over the valid sources are the reference's to float rounding, 2 where no source is valid."""
+    reference, sources = _texture(0), [_texture(1), _texture(2)]
+    H = _translations([(0, 0), (3, -2), (-5, 7), (60, 0)], 2)
+    expected = mvs.cost_volume_reference(reference, sources, H, 9)
+    got = mvs.cost_volume(reference, sources, H, 9, threads=1)
+    textured = np.broadcast_to(_textured(reference), expected.shape)
+    assert got.shape == expected.shape == (4, 60, 80) and got.dtype == np.float32
+    np.testing.assert_array_equal(got == 2.0, expected == 2.0)
+    assert (got[3] == 2.0).mean() > 0.7  # a shift past most of the image leaves most pixels without a source
+    assert np.abs(got - expected)[textured].max() < 1e-4
+
+
+def test_the_kernel_differs_from_the_reference_by_opencvs_sample_rounding_only(plane_sweep_kernel):
+    """Fractional shifts and a turn: OpenCV's warp rounds sample positions to 1/32 px, the kernel interpolates
+    exactly, which moves the cost by about 1e-3 (the median) and never by much."""
+    reference, sources = _texture(3), [_texture(4), _texture(5), _texture(6)]
+    H = _translations([(0.37, 0.61), (-2.2, 1.45), (4.8, -3.3)], 3)
+    H[2, :, :2, :2] = cv2.getRotationMatrix2D((0, 0), 3.0, 1.02)[:, :2]
+    expected = mvs.cost_volume_reference(reference, sources, H, 9)
+    got = mvs.cost_volume(reference, sources, H, 9)
+    textured = np.broadcast_to(_textured(reference), expected.shape)
+    difference = np.abs(got - expected)[textured & (expected < 2.0)]
+    assert np.median(difference) < 3e-3 and np.percentile(difference, 99) < 2e-2 and difference.max() < 0.1
+    # the same result whatever the threads
+    np.testing.assert_array_equal(mvs.cost_volume(reference, sources, H, 9, threads=1),
+                                  mvs.cost_volume(reference, sources, H, 9, threads=3))
+
+
+def test_either_path_finds_a_textured_planes_depth(plane_sweep_kernel):
+    """A fronto-parallel textured plane 2 m in front of the reference, seen by two cameras beside it: both cost
+    volumes give its depth within 1 % on most pixels, and confidence on nearly the same pixels."""
+    h, w, f, depth = 120, 160, 120.0, 2.0
+    K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1.0]])
+    texture = _texture(7, (h + 80, w + 120))
+    reference = texture[40:40 + h, 60:60 + w]
+    sources, ref_from_src = [], []
+    for baseline in (-0.1, 0.1):  # a camera `baseline` m to the right sees the plane shifted by f * baseline / depth
+        shift = f * baseline / depth
+        sources.append(cv2.warpAffine(texture, np.float32([[1, 0, -60 - shift], [0, 1, -40]]), (w, h),
+                                      flags=cv2.INTER_LINEAR))
+        pose = np.eye(4)
+        pose[0, 3] = baseline
+        ref_from_src.append(pose)
+    results = {}
+    for name, reference_cost in (("kernel", False), ("reference", True)):
+        d, confident = mvs.plane_sweep(reference, sources, K, ref_from_src, (1.0, 4.0), reference_cost=reference_cost)
+        good = confident & (np.abs(d - depth) < 0.01 * depth)
+        assert good.mean() > 0.9, (name, confident.mean(), good.mean())
+        results[name] = confident
+    assert (results["kernel"] == results["reference"]).mean() > 0.99
