@@ -9,6 +9,7 @@ without importing nerfstudio, whose import costs several seconds: what `nerfvo-p
 
 from __future__ import annotations
 
+import gc
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -64,6 +65,9 @@ def run_frontend(stream: FrameStream, tracker: TrackerConfig, dense: DenseStageC
     from nerfvo_method.frontend.relay import Frontend, median_patch_depth
     from tracker.signals import stop_signals_as_request
 
+    # What the imports made (torch's modules) lives as long as the process: frozen, Python's collections and its
+    # clean-up at exit do not walk it (0.6 s of a 10 s run at exit here).
+    gc.freeze()
     store = KeyframeStore(len(stream), stream.intrinsics.height, stream.intrinsics.width)
     frontend = Frontend(stream, tracker, stage, store, run_dir, started=started)
     signum = None

@@ -8,6 +8,7 @@ child, which then exits instead of tracking on, or waiting forever on a full que
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import queue
@@ -119,6 +120,7 @@ def _track(stream, config: TrackerConfig, run_dir: Path, fps: Optional[float], o
 
     put = sender(out, parent)  # (the tracker keeps torch and numpy's BLAS on one thread here: tracker.threads)
     tracker = tracker_for(stream, config)
+    gc.freeze()  # what the imports made (torch's modules) lives as long as the process: not walked by each collection
     start = time.perf_counter()
     logging.getLogger("nerfvo.tracking").info("tracking %d frames of %s", len(stream), stream.root)
 
