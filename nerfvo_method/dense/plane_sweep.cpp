@@ -31,26 +31,28 @@ inline int reflect(int i, int n) {  // cv::BORDER_REFLECT (fedcba|abcdefgh|hgfed
 #define NERFVO_CLONES
 #endif
 
+// Running sums of `window` values along a row of w pixels of C interleaved channels, the row's ends reflected.
+template <int C>
+NERFVO_CLONES void row_sums(const double* row, int w, int radius, double* out) {
+  double sum[C] = {};
+  for (int d = -radius; d <= radius; ++d)
+    for (int c = 0; c < C; ++c) sum[c] += row[reflect(d, w) * C + c];
+  for (int c = 0; c < C; ++c) out[c] = sum[c];
+  for (int x = 1; x < w; ++x) {
+    const double* add = row + (x + radius < w ? x + radius : reflect(x + radius, w)) * C;
+    const double* remove = row + (x - radius - 1 >= 0 ? x - radius - 1 : reflect(x - radius - 1, w)) * C;
+    for (int c = 0; c < C; ++c) {
+      sum[c] += add[c] - remove[c];
+      out[x * C + c] = sum[c];
+    }
+  }
+}
+
 // Window sums of h x w pixels of C interleaved channels (in[(y * w + x) * C + c]) into out (the same layout),
 // through row sums (tmp, the same size): running sums along each row, then down each column.
 template <int C>
 NERFVO_CLONES void window_sums(const double* in, double* tmp, double* out, int h, int w, int radius) {
-  for (int y = 0; y < h; ++y) {
-    const double* row = in + int64_t(y) * w * C;
-    double* dst = tmp + int64_t(y) * w * C;
-    double sum[C] = {};
-    for (int d = -radius; d <= radius; ++d)
-      for (int c = 0; c < C; ++c) sum[c] += row[reflect(d, w) * C + c];
-    for (int c = 0; c < C; ++c) dst[c] = sum[c];
-    for (int x = 1; x < w; ++x) {
-      const double* add = row + (x + radius < w ? x + radius : reflect(x + radius, w)) * C;
-      const double* remove = row + (x - radius - 1 >= 0 ? x - radius - 1 : reflect(x - radius - 1, w)) * C;
-      for (int c = 0; c < C; ++c) {
-        sum[c] += add[c] - remove[c];
-        dst[x * C + c] = sum[c];
-      }
-    }
-  }
+  for (int y = 0; y < h; ++y) row_sums<C>(in + int64_t(y) * w * C, w, radius, tmp + int64_t(y) * w * C);
   const int row_size = w * C;
   for (int x = 0; x < row_size; ++x) out[x] = 0.0;
   for (int d = -radius; d <= radius; ++d) {
@@ -110,23 +112,6 @@ NERFVO_CLONES void warp_row(const float* reference, const float* src, const doub
     out[1] = double(value) * value;
     out[2] = double(row[x]) * value;
     out[3] = inside ? 1.0 : 0.0;
-  }
-}
-
-// Running sums of `window` values along a row of w pixels of C interleaved channels, the row's ends reflected.
-template <int C>
-NERFVO_CLONES void row_sums(const double* row, int w, int radius, double* out) {
-  double sum[C] = {};
-  for (int d = -radius; d <= radius; ++d)
-    for (int c = 0; c < C; ++c) sum[c] += row[reflect(d, w) * C + c];
-  for (int c = 0; c < C; ++c) out[c] = sum[c];
-  for (int x = 1; x < w; ++x) {
-    const double* add = row + (x + radius < w ? x + radius : reflect(x + radius, w)) * C;
-    const double* remove = row + (x - radius - 1 >= 0 ? x - radius - 1 : reflect(x - radius - 1, w)) * C;
-    for (int c = 0; c < C; ++c) {
-      sum[c] += add[c] - remove[c];
-      out[x * C + c] = sum[c];
-    }
   }
 }
 
