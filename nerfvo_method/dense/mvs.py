@@ -100,7 +100,7 @@ def cost_volume(reference: np.ndarray, sources: list[np.ndarray], homographies: 
     """`cost_volume_reference`'s (P, H, W) cost volume from the C++ kernel over `threads` threads (None: as many as
     OpenCV's calls use), or from the reference where the kernel did not build."""
     kernel = load_plane_sweep()
-    if kernel is None:
+    if kernel is None or min(reference.shape) <= window // 2:  # (the kernel reflects a border once, OpenCV more)
         return cost_volume_reference(reference, sources, homographies, window)
     import torch
 

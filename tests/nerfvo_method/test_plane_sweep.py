@@ -89,3 +89,12 @@ def test_either_path_finds_a_textured_planes_depth(plane_sweep_kernel):
         assert good.mean() > 0.9, (name, confident.mean(), good.mean())
         results[name] = confident
     assert (results["kernel"] == results["reference"]).mean() > 0.99
+
+
+def test_an_image_narrower_than_the_window_has_a_cost_volume_too(plane_sweep_kernel):
+    """A 3-pixel-high strip and a 9-pixel window: the reference's cost volume (the kernel reflects its border only
+    once), not an error."""
+    reference, sources = _texture(8, (3, 40)), [_texture(9, (3, 40))]
+    H = _translations([(0, 0), (1, 0)], 1)
+    np.testing.assert_array_equal(mvs.cost_volume(reference, sources, H, 9),
+                                  mvs.cost_volume_reference(reference, sources, H, 9))
