@@ -54,6 +54,12 @@ def _box(x: np.ndarray, k: int) -> np.ndarray:
     return cv2.boxFilter(x, -1, (k, k), normalize=True, borderType=cv2.BORDER_REFLECT)
 
 
+def window_moments(image: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W) grey -> the mean and standard deviation (H, W) of its k x k windows (`_box`'s border)."""
+    mu = _box(image, k)
+    return mu, np.sqrt(np.maximum(_box(image * image, k) - mu * mu, 0))
+
+
 def plane_homographies(K: np.ndarray, ref_from_src: list[np.ndarray], inv_depths: np.ndarray) -> np.ndarray:
     """(P, S, 3, 3): for each plane z = 1 / inv_depths[p] of the reference camera and each source, the homography
     from reference pixels to source pixels, K (R + t e3^T inv_d) K^-1 with (R, t) the source-from-reference motion."""
@@ -73,8 +79,7 @@ def cost_volume_reference(reference: np.ndarray, sources: list[np.ndarray], homo
     warps and box filters: the definition the C++ kernel is tested against."""
     h, w = reference.shape
     k = window
-    mu_r = _box(reference, k)
-    std_r = np.sqrt(np.maximum(_box(reference * reference, k) - mu_r * mu_r, 0))
+    mu_r, std_r = window_moments(reference, k)
     cost = np.full((len(homographies), h, w), 2.0, np.float32)
     for p, per_source in enumerate(homographies):
         total = np.zeros((h, w), np.float32)
@@ -118,7 +123,7 @@ def plane_sweep(reference: np.ndarray, sources: list[np.ndarray], K: np.ndarray,
     Returns depth (H, W) float32 (0 where not confident) and confidence (H, W) bool."""
     h, w = reference.shape
     k = config.window
-    std_r = np.sqrt(np.maximum(_box(reference * reference, k) - _box(reference, k) ** 2, 0))
+    std_r = window_moments(reference, k)[1]
     inv_depths = np.linspace(1.0 / depth_range[1], 1.0 / depth_range[0], config.planes)
     homographies = plane_homographies(K, ref_from_src, inv_depths)
     cost = (cost_volume_reference if reference_cost else cost_volume)(reference, sources, homographies, k)

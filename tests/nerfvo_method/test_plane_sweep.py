@@ -25,8 +25,7 @@ def _texture(seed: int, shape=(60, 80)) -> np.ndarray:
 
 def _textured(reference: np.ndarray) -> np.ndarray:
     """Pixels whose window has grey-level spread (the others are never confident: `MVSConfig.min_texture`)."""
-    std = np.sqrt(np.maximum(mvs._box(reference * reference, 9) - mvs._box(reference, 9) ** 2, 0))
-    return std >= mvs.MVSConfig().min_texture
+    return mvs.window_moments(reference, 9)[1] >= mvs.MVSConfig().min_texture
 
 
 def _translations(shifts, sources: int) -> np.ndarray:
