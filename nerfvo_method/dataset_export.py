@@ -162,8 +162,6 @@ def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[Datas
     """Writes `frames` (images, depth where each has it, poses), PINHOLE intrinsics (fx, fy, cx, cy, OpenCV pixel
     centres) and the keyframes' patches (none: no point cloud) as a nerfstudio dataset in `out`, its world turned by
     `turn` (None: the frames' world); returns the path of transforms.json."""
-    import importlib
-
     out = Path(out)
     dataset_from_world = np.eye(4)
     if turn is not None:
@@ -176,22 +174,18 @@ def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[Datas
     # The frames are read here, in order, and written by two threads (OpenCV's encoders release the interpreter),
     # at most WRITES_IN_FLIGHT at a time so that a long sequence is never held in memory.
     with ThreadPoolExecutor(2, thread_name_prefix="nerfvo-export") as pool:
-        open3d = pool.submit(importlib.import_module, "open3d")  # (0.6 s, beside the first frames' writing)
         pending: deque = deque()
         for frame in frames:
             pending.append(pool.submit(_write_frame, out, frame))
             if len(pending) >= WRITES_IN_FLIGHT:
                 written.append(pending.popleft().result())
         written.extend(job.result() for job in pending)
-        o3d = open3d.result()
     if not written:
         raise SystemExit(f"nerfvo-export-dataset: no frames to write to {out} (every frame lost?)")
     if keyframes:
         points, colours = zip(*(patch_points(k) for k in keyframes))
-        points = np.concatenate(points) @ dataset_from_world[:3, :3].T
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-        cloud.colors = o3d.utility.Vector3dVector(np.concatenate(colours).astype(np.float64) / 255.0)
-        o3d.io.write_point_cloud(str(out / "sparse_pc.ply"), cloud)
+        write_point_cloud(out / "sparse_pc.ply", np.concatenate(points) @ dataset_from_world[:3, :3].T,
+                          np.concatenate(colours))
     size = written[-1]["size"]
     for entry in written:
         del entry["size"]
@@ -213,6 +207,24 @@ def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[Datas
     path.write_text(json.dumps(transforms, indent=2) + "\n")
     _remove_stale_frames(out, written, with_cloud=bool(keyframes))
     return path
+
+
+def write_point_cloud(path: Path, points: np.ndarray, colours: np.ndarray) -> None:
+    """Writes (N, 3) points and their (N, 3) uint8 RGB colours as a binary PLY with the vertex properties nerfstudio's
+    own `sparse_pc.ply` has (float x y z, uint8 red green blue), which Open3D reads for splatfacto. Written here,
+    as nerfstudio writes its own, rather than through Open3D, whose import alone takes 0.6-0.8 s."""
+    vertex = np.empty(len(points), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
+                                          ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    for i, axis in enumerate("xyz"):
+        vertex[axis] = points[:, i]
+    for i, channel in enumerate(("red", "green", "blue")):
+        vertex[channel] = colours[:, i]
+    header = "".join(["ply\n", "format binary_little_endian 1.0\n", f"element vertex {len(vertex)}\n",
+                      *(f"property float {axis}\n" for axis in "xyz"),
+                      *(f"property uchar {channel}\n" for channel in ("red", "green", "blue")), "end_header\n"])
+    with open(path, "wb") as file:
+        file.write(header.encode("ascii"))
+        file.write(vertex.tobytes())
 
 
 def _remove_stale_frames(out: Path, written: list[dict], with_cloud: bool) -> None:

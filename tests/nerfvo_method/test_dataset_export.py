@@ -31,3 +31,19 @@ def test_a_second_export_leaves_only_what_its_transforms_list(tmp_path):
     for folder in ("depth", "depths_2", "depths_4"):
         assert not list((out / folder).glob("frame_*.png")), folder
     assert (out / "images" / "notes.png").read_bytes() == b"the user's"
+
+
+def test_the_point_cloud_reads_back_through_open3d_as_nerfstudio_reads_it(tmp_path):
+    """sparse_pc.ply as nerfstudio's dataparser loads it (Open3D's reader): the same points (to float32) and colours,
+    in order."""
+    import open3d as o3d
+
+    from nerfvo_method.dataset_export import write_point_cloud
+
+    rng = np.random.default_rng(3)
+    points = rng.normal(0.0, 5.0, (500, 3))
+    colours = rng.integers(0, 256, (500, 3), dtype=np.uint8)
+    write_point_cloud(tmp_path / "sparse_pc.ply", points, colours)
+    cloud = o3d.io.read_point_cloud(str(tmp_path / "sparse_pc.ply"))
+    assert np.allclose(np.asarray(cloud.points), points.astype(np.float32), rtol=0, atol=0)
+    assert np.array_equal(np.round(np.asarray(cloud.colors) * 255.0).astype(np.uint8), colours)
