@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+import threading
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Iterable, Iterator, Literal, Optional, Sequence
+from typing import Iterable, Iterator, Literal, Mapping, Optional, Sequence
 
 import cv2
 import numpy as np
@@ -43,7 +45,7 @@ IMAGE_FOLDERS = ("images", *(f"images_{f}" for f in DOWNSCALES))
 DEPTH_FOLDERS = ("depth", *(f"depths_{f}" for f in DOWNSCALES))
 """The depth folders at the same factors (depths_F/: nerfstudio's name for the downscaled depth)."""
 FRAME_FILES = "frame_[0-9][0-9][0-9][0-9][0-9][0-9].png"
-"""The glob of the frame files `_write_frame` names (frame_NNNNNN.png, NNNNNN the stream position)."""
+"""The glob of the frame files `frame_file_name` names (frame_NNNNNN.png, NNNNNN the stream position)."""
 
 
 @dataclass(frozen=True)
@@ -53,7 +55,7 @@ class DatasetFrame:
     position: int
     timestamp: float
     world_from_cam: np.ndarray  # (4, 4)
-    image: np.ndarray  # (H, W, 3) uint8 RGB
+    image: Optional[np.ndarray]  # (H, W, 3) uint8 RGB; None: its image files are written already (FrameImageWriter)
     depth: Optional[np.ndarray] = None  # (H, W) z-depth, the tracker's unit
 
 
@@ -115,9 +117,11 @@ def keyframe_frames(run_dir: Path, keyframes: list, poses: str) -> list[DatasetF
                          k.prior.depth if with_depth else None) for k in keyframes]
 
 
-def tracked_frames(run_dir: Path, stream, poses: str, every: int) -> Iterator[DatasetFrame]:
-    """Every `every`-th frame of `stream` with a tracked pose (lost frames left out), read one at a time; the poses
-    from trajectory_refined.txt ('refined', where it exists) or trajectory_tracking.txt."""
+def tracked_frames(run_dir: Path, stream, poses: str, every: int, images_written: Mapping[int, tuple[int, int]] = {}
+                   ) -> Iterator[DatasetFrame]:
+    """Every `every`-th frame of `stream` with a tracked pose (lost frames left out), read one at a time (not those in
+    `images_written`, whose image files are there already: no image); the poses from trajectory_refined.txt ('refined',
+    where it exists) or trajectory_tracking.txt."""
     run_dir = Path(run_dir)
     path = run_dir / "trajectory_refined.txt"
     if poses != "refined" or not path.is_file():
@@ -129,20 +133,85 @@ def tracked_frames(run_dir: Path, stream, poses: str, every: int) -> Iterator[Da
     for position in range(0, min(len(timestamps), len(stream)), every):
         if np.any(np.abs(lost - timestamps[position]) < 1e-6):
             continue
-        yield DatasetFrame(position, float(timestamps[position]), world_from_cam[position], stream.image(position))
+        image = None if position in images_written else stream.image(position)
+        yield DatasetFrame(position, float(timestamps[position]), world_from_cam[position], image)
 
 
-def _write_frame(out: Path, frame: DatasetFrame) -> dict:
-    """Writes one frame's images (and depth) into the dataset `out`; returns its transforms.json entry, with the
-    image's (width, height) as "size"."""
-    name = f"frame_{frame.position:06d}.png"
-    bgr = cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR)
+def frame_file_name(position: int) -> str:
+    """The file name of stream position `position`'s image (and depth) in each of the dataset's folders."""
+    return f"frame_{position:06d}.png"
+
+
+def write_frame_images(out: Path, position: int, image: np.ndarray) -> tuple[int, int]:
+    """Writes one frame's (H, W, 3) uint8 RGB image into the dataset `out` at full size and at each of `DOWNSCALES`
+    (the folders exist); returns its (width, height)."""
+    name = frame_file_name(position)
+    bgr = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
     size = bgr.shape[1], bgr.shape[0]
-    cv2.imwrite(str(out / IMAGE_FOLDERS[0] / name), bgr)
+    if not cv2.imwrite(str(out / IMAGE_FOLDERS[0] / name), bgr):
+        raise OSError(f"{out / IMAGE_FOLDERS[0] / name}: could not write the image")
     for factor, folder in zip(DOWNSCALES, IMAGE_FOLDERS[1:]):
         # nerfstudio scales the intrinsics by 1 / F for images_F/.
         small = cv2.resize(bgr, (size[0] // factor, size[1] // factor), interpolation=cv2.INTER_AREA)
-        cv2.imwrite(str(out / folder / name), small)
+        if not cv2.imwrite(str(out / folder / name), small):
+            raise OSError(f"{out / folder / name}: could not write the image")
+    return size
+
+
+class FrameImageWriter:
+    """Writes the image files of a stream's frames at `positions` into a dataset folder on a background thread at a
+    low scheduling priority, while the frames are tracked: at the end only the poses (and what is left) remain to
+    be written. It reads its own copy of the stream; a frame it cannot read or write is left to the end's writing,
+    which reports it."""
+
+    def __init__(self, out: Path, stream, positions: Iterable[int]):
+        self.out = Path(out)
+        self._stream, self._positions = stream.select(), list(positions)
+        self._written: dict[int, tuple[int, int]] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="nerfvo-dataset-images", daemon=True)
+
+    def start(self) -> "FrameImageWriter":
+        for folder in IMAGE_FOLDERS:
+            (self.out / folder).mkdir(parents=True, exist_ok=True)
+        self._thread.start()
+        return self
+
+    def wait(self, timeout: Optional[float] = None) -> bool:
+        """Waits up to `timeout` seconds for the writing to end (every frame, or one it could not write); True if it
+        has."""
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+    def stop(self) -> dict[int, tuple[int, int]]:
+        """Stops after the frame in hand; returns the (width, height) of each position written so far."""
+        self._stop.set()
+        self._thread.join()
+        return dict(self._written)
+
+    def _run(self) -> None:
+        try:  # (Linux: the thread alone, so that tracking keeps the processor it needs)
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
+        except (AttributeError, OSError):
+            pass
+        for position in self._positions:
+            if self._stop.is_set():
+                return
+            try:
+                image = self._stream.image_or_skip(position)
+                if image is not None:
+                    self._written[position] = write_frame_images(self.out, position, image)
+            except Exception as err:  # noqa: BLE001 - the end's writing meets it again and reports it
+                LOGGER.debug("frame %d: its images are left to the end (%s)", position, err)
+                return
+
+
+def _write_frame(out: Path, frame: DatasetFrame, size: Optional[tuple[int, int]] = None) -> dict:
+    """Writes one frame's images (unless it has none: they are written, `size` its (width, height)) and depth into
+    the dataset `out`; returns its transforms.json entry, with the image's (width, height) as "size"."""
+    name = frame_file_name(frame.position)
+    if frame.image is not None:
+        size = write_frame_images(out, frame.position, frame.image)
     entry = {"file_path": f"{IMAGE_FOLDERS[0]}/{name}",
              "transform_matrix": opencv_to_nerfstudio(frame.world_from_cam).tolist(),
              "timestamp": frame.timestamp, "size": size}
@@ -158,10 +227,11 @@ def _write_frame(out: Path, frame: DatasetFrame) -> dict:
 
 
 def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[DatasetFrame], keyframes: list,
-                  turn: Optional[ManhattanFrame] = None) -> Path:
+                  turn: Optional[ManhattanFrame] = None, images_written: Mapping[int, tuple[int, int]] = {}) -> Path:
     """Writes `frames` (images, depth where each has it, poses), PINHOLE intrinsics (fx, fy, cx, cy, OpenCV pixel
     centres) and the keyframes' patches (none: no point cloud) as a nerfstudio dataset in `out`, its world turned by
-    `turn` (None: the frames' world); returns the path of transforms.json."""
+    `turn` (None: the frames' world); `images_written`: the (width, height) of the frames without an image, whose image
+    files are in `out` already. Returns the path of transforms.json."""
     out = Path(out)
     dataset_from_world = np.eye(4)
     if turn is not None:
@@ -176,7 +246,7 @@ def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[Datas
     with ThreadPoolExecutor(2, thread_name_prefix="nerfvo-export") as pool:
         pending: deque = deque()
         for frame in frames:
-            pending.append(pool.submit(_write_frame, out, frame))
+            pending.append(pool.submit(_write_frame, out, frame, images_written.get(frame.position)))
             if len(pending) >= WRITES_IN_FLIGHT:
                 written.append(pending.popleft().result())
         written.extend(job.result() for job in pending)
@@ -244,10 +314,12 @@ def _remove_stale_frames(out: Path, written: list[dict], with_cloud: bool) -> No
 
 
 def export_dataset(run_dir: Path, out: Path, poses: str = "refined", frames: str = "keyframes",
-                   stream=None, orientation: Orientation = "planes", keyframes: Optional[list] = None) -> Path:
+                   stream=None, orientation: Orientation = "planes", keyframes: Optional[list] = None,
+                   images_written: Mapping[int, tuple[int, int]] = {}) -> Path:
     """Writes the dataset of the run in `run_dir` to `out`: its keyframes, or its tracked frames read from `stream`
     (the run's frame stream, opened from its config.yml where not given), in the world `orientation` names.
-    `keyframes`: the run's keyframes where the caller has read them already. Returns the path of transforms.json."""
+    `keyframes`: the run's keyframes where the caller has read them already; `images_written`: the (width, height) of
+    the tracked frames whose image files are in `out` already (`FrameImageWriter`). Returns transforms.json's path."""
     run_dir = Path(run_dir)
     every = parse_frames(frames)
     keyframes = keyframes if keyframes else run_keyframes(run_dir)
@@ -255,9 +327,10 @@ def export_dataset(run_dir: Path, out: Path, poses: str = "refined", frames: str
         chosen: Iterable[DatasetFrame] = keyframe_frames(run_dir, keyframes, poses)
     else:
         stream = stream if stream is not None else _stream_of(run_dir)
-        chosen = tracked_frames(run_dir, stream, poses, every)
+        chosen = tracked_frames(run_dir, stream, poses, every, images_written)
     turn = scene_planes(keyframes) if orientation == "planes" else None
-    return write_dataset(out, np.asarray(keyframes[0].intrinsics, np.float64), chosen, keyframes, turn)
+    return write_dataset(out, np.asarray(keyframes[0].intrinsics, np.float64), chosen, keyframes, turn,
+                         images_written if every is not None else {})
 
 
 def _stream_of(run_dir: Path):
@@ -276,8 +349,11 @@ def entrypoint() -> None:
     args = tyro.cli(ExportDatasetArgs)
     if not args.load_config.is_file():
         raise SystemExit(f"nerfvo-export-dataset: {args.load_config}: no such config.yml")
-    path = export_dataset(args.load_config.parent, args.output_dir, args.poses, args.frames,
-                          orientation=args.orientation)
+    try:
+        path = export_dataset(args.load_config.parent, args.output_dir, args.poses, args.frames,
+                              orientation=args.orientation)
+    except OSError as err:
+        raise SystemExit(f"nerfvo-export-dataset: {err}") from None
     transforms = json.loads(path.read_text())
     orientation = f" (world: {transforms['orientation']})" if "orientation" in transforms else ""
     print(f"wrote {len(transforms['frames'])} frames to {path}{orientation}; "

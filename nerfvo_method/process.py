@@ -122,12 +122,15 @@ class _Outcome:
     """The frame stream where it was opened already, else None."""
     keyframes: Optional[list] = None
     """The run's keyframes where they were read already, else None."""
+    images_written: dict = field(default_factory=dict)
+    """The (width, height) of each stream position whose dataset images were written during the tracking."""
 
 
 def _track_only(args: ProcessArgs, console) -> _Outcome:
     """--refine 0: the front end alone (`frontend.standalone`), without nerfstudio. A finished tracking already in
     OUT/nerfvo is reused."""
     from dataparsers.stream import DataError
+    from nerfvo_method.dataset_export import FrameImageWriter, parse_frames
     from nerfvo_method.frontend.standalone import MIN_KEYFRAMES, run_frontend
     from nerfvo_method.resume import unfinished_tracking
     from nerfvo_method.frontend.keyframe_files import read_keyframes
@@ -142,7 +145,15 @@ def _track_only(args: ProcessArgs, console) -> _Outcome:
         return _Outcome(run_dir)
     try:
         stream = args.selection.open_stream(args.data)
-        run = run_frontend(stream, args.tracker, args.dense, run_dir, console)
+        every = parse_frames(args.frames)
+        # The frames' images are written into the dataset while they are tracked (their poses come at the end).
+        images = None if every is None else FrameImageWriter(args.output_dir, stream, range(0, len(stream), every))
+        try:
+            if images is not None:
+                images.start()
+            run = run_frontend(stream, args.tracker, args.dense, run_dir, console)
+        finally:
+            written = {} if images is None else images.stop()
     except DataError as err:
         raise SystemExit(f"nerfvo-process: {err}") from None
     keyframes = None  # read once here where finished, else by the dataset's writing (which names what is missing)
@@ -155,7 +166,8 @@ def _track_only(args: ProcessArgs, console) -> _Outcome:
         console.print("nerfvo-process: stopped; writing the dataset from what was tracked so far")
     if run.failure is not None and run.keyframes < MIN_KEYFRAMES:
         raise SystemExit(f"nerfvo-process: {run.failure}; no dataset written (the tracking is in {run_dir})")
-    return _Outcome(run_dir, run.failure, None if run.signum is None else exit_code(run.signum), stream, keyframes)
+    return _Outcome(run_dir, run.failure, None if run.signum is None else exit_code(run.signum), stream, keyframes,
+                    written)
 
 
 def _track_and_refine(args: ProcessArgs, console) -> _Outcome:
@@ -194,8 +206,12 @@ def _write(args: ProcessArgs, outcome: _Outcome, started: float, console) -> Pat
         except DataError as err:
             raise SystemExit(f"nerfvo-process: the frames cannot be read again for --frames {args.frames}: {err}") \
                 from None
-    path = export_dataset(run_dir, args.output_dir, "refined" if args.refine > 0 else "tracking", args.frames,
-                          stream=stream, orientation=args.orientation, keyframes=outcome.keyframes)
+    try:
+        path = export_dataset(run_dir, args.output_dir, "refined" if args.refine > 0 else "tracking", args.frames,
+                              stream=stream, orientation=args.orientation, keyframes=outcome.keyframes,
+                              images_written=outcome.images_written)
+    except OSError as err:
+        raise SystemExit(f"nerfvo-process: {err}") from None
     transforms = json.loads(path.read_text())
     written = len(transforms["frames"])
     if "orientation" in transforms:

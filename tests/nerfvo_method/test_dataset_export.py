@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from nerfvo_method.dataset_export import DatasetFrame, write_dataset
 
@@ -47,3 +48,47 @@ def test_the_point_cloud_reads_back_through_open3d_as_nerfstudio_reads_it(tmp_pa
     cloud = o3d.io.read_point_cloud(str(tmp_path / "sparse_pc.ply"))
     assert np.allclose(np.asarray(cloud.points), points.astype(np.float32), rtol=0, atol=0)
     assert np.array_equal(np.round(np.asarray(cloud.colors) * 255.0).astype(np.uint8), colours)
+
+
+def test_images_written_during_tracking_make_the_same_dataset(tiny_sequence, tmp_path):
+    """`FrameImageWriter`'s image files, then `write_dataset` given them: the same transforms.json and the same files,
+    byte for byte, as `write_dataset` writing every image itself."""
+    from dataparsers.detect import open_stream
+    from nerfvo_method.dataset_export import FrameImageWriter
+
+    stream = open_stream(tiny_sequence)
+    intrinsics = [stream.intrinsics.fx, stream.intrinsics.fy, stream.intrinsics.cx, stream.intrinsics.cy]
+    writer = FrameImageWriter(tmp_path / "during", stream, range(0, len(stream), 2)).start()
+    assert writer.wait(60)
+    written = writer.stop()
+    assert sorted(written) == list(range(0, len(stream), 2))
+    assert set(written.values()) == {(stream.intrinsics.width, stream.intrinsics.height)}
+    for out, images_written in ((tmp_path / "during", written), (tmp_path / "after", {})):
+        frames = [DatasetFrame(p, 0.1 * p, np.eye(4), None if p in images_written else stream.image(p))
+                  for p in range(0, len(stream), 2)]
+        write_dataset(out, intrinsics, frames, keyframes=[], images_written=images_written)
+    files = sorted(p.relative_to(tmp_path / "after") for p in (tmp_path / "after").rglob("*") if p.is_file())
+    assert len(files) == 1 + 3 * len(written)
+    assert files == sorted(p.relative_to(tmp_path / "during") for p in (tmp_path / "during").rglob("*") if p.is_file())
+    for name in files:
+        assert (tmp_path / "during" / name).read_bytes() == (tmp_path / "after" / name).read_bytes(), name
+
+
+def test_a_frame_that_cannot_be_read_is_left_to_the_end_s_writing(tiny_sequence, tmp_path):
+    """The writer ends quietly at an unreadable frame, with the frames before it written; the end's writing is what
+    names the file."""
+    import shutil
+
+    from dataparsers.detect import open_stream
+    from dataparsers.stream import DataError
+    from nerfvo_method.dataset_export import FrameImageWriter
+
+    root = shutil.copytree(tiny_sequence, tmp_path / "seq")
+    stream = open_stream(root)
+    bad = stream.records[5].image_path
+    bad.write_bytes(bad.read_bytes()[:40])
+    writer = FrameImageWriter(tmp_path / "out", stream, range(len(stream))).start()
+    assert writer.wait(60)
+    assert sorted(writer.stop()) == [0, 1, 2, 3, 4]
+    with pytest.raises(DataError, match=bad.name):
+        stream.image(5)
