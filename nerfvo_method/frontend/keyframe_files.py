@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import threading
+import zipfile
 from pathlib import Path
 
 import cv2
@@ -23,6 +24,17 @@ from tracker.trajectory_io import poses_from_fields, write_lines_atomically, wri
 INDEX = "keyframes_index.txt"
 """The slot and stream position of each line of keyframes.txt and keyframes_refined.txt (beside them)."""
 INDEX_HEADER = "# slot stream_position"
+NPZ_LEVEL = 1
+"""zlib level of the keyframes' .npz files: level 1 writes them in half the time of numpy's default (6) for files
+4 % larger (a 320x240 keyframe with its prior: 18 against 37 ms, 420 against 403 kB)."""
+
+
+def save_npz(path: Path, arrays: dict, level: int = NPZ_LEVEL) -> None:
+    """`np.savez_compressed` at zlib level `level` (numpy's own format; `np.load` reads it)."""
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED, compresslevel=level) as archive:
+        for name, value in arrays.items():
+            with archive.open(f"{name}.npy", "w", force_zip64=True) as file:
+                np.lib.format.write_array(file, np.asanyarray(value), allow_pickle=False)
 
 
 def write_pose_table(path: Path, frame_index: np.ndarray, timestamps: np.ndarray, world_from_cam: np.ndarray) -> None:
@@ -69,7 +81,7 @@ class KeyframeWriter:
         if prior is not None:
             arrays.update(depth=prior.depth.astype(np.float16), depth_confidence=prior.depth_confidence,
                           normal=prior.normal.astype(np.float16), normal_confidence=prior.normal_confidence)
-        np.savez_compressed(stem.with_suffix(".npz"), **arrays)
+        save_npz(stem.with_suffix(".npz"), arrays)
 
     def write_poses(self, frame_index: np.ndarray, timestamps: np.ndarray, world_from_cam: np.ndarray,
                     name: str = "keyframes.txt") -> None:
