@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import threading
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
@@ -159,10 +158,9 @@ def write_frame_images(out: Path, position: int, image: np.ndarray) -> tuple[int
 
 
 class FrameImageWriter:
-    """Writes the image files of a stream's frames at `positions` into a dataset folder on a background thread at a
-    low scheduling priority, while the frames are tracked: at the end only the poses (and what is left) remain to
-    be written. It reads its own copy of the stream; a frame it cannot read or write is left to the end's writing,
-    which reports it."""
+    """Writes the image files of a stream's frames at `positions` into a dataset folder on a background thread while
+    the frames are tracked: at the end only the poses (and what is left) remain to be written. It reads its own copy
+    of the stream; a frame it cannot read or write is left to the end's writing, which reports it."""
 
     def __init__(self, out: Path, stream, positions: Iterable[int]):
         self.out = Path(out)
@@ -190,10 +188,6 @@ class FrameImageWriter:
         return dict(self._written)
 
     def _run(self) -> None:
-        try:  # (Linux: the thread alone, so that tracking keeps the processor it needs)
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
-        except (AttributeError, OSError):
-            pass
         for position in self._positions:
             if self._stop.is_set():
                 return
