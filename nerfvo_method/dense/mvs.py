@@ -3,7 +3,8 @@
 Fronto-parallel planes uniform in inverse depth over the range of the patch depths; ZNCC over a small window,
 averaged over the views that see the pixel; winner-take-all with parabolic sub-plane refinement; confidence from the
 matching score, cost uniqueness and image texture. The cost volume comes from a C++ kernel (`plane_sweep.cpp`) where
-it builds, else from OpenCV and numpy (`cost_volume_reference`, its definition)."""
+it builds, else from OpenCV and numpy (`cost_volume_reference`, its definition); so do each pixel's winning plane
+and the costs the refinement and the uniqueness test read (`winners`, `winners_reference`)."""
 
 from __future__ import annotations
 
@@ -115,35 +116,56 @@ def cost_volume(reference: np.ndarray, sources: list[np.ndarray], homographies: 
                               cv2.getNumThreads() if threads is None else int(threads)).numpy()
 
 
+APART = 2
+"""The uniqueness test's second-best cost is the least over planes more than this many planes from the best."""
+
+
+def winners_reference(cost: np.ndarray, apart: int = APART) -> tuple[np.ndarray, ...]:
+    """(P, H, W) cost -> per pixel (H, W): best (argmin over planes, the first on a tie), its cost, the costs of the
+    planes below and above it (clipped to [0, P - 1]) and the least cost over planes more than `apart` from best
+    (2 where there is none lower): numpy's definition of the kernel's `winners`."""
+    planes, h, w = cost.shape
+    best = np.argmin(cost, 0)
+    rows, cols = np.mgrid[0:h, 0:w]
+    c0 = cost[best, rows, cols]
+    lower = cost[np.clip(best - 1, 0, planes - 1), rows, cols]
+    higher = cost[np.clip(best + 1, 0, planes - 1), rows, cols]
+    masked = cost.copy()
+    for d in range(-apart, apart + 1):
+        masked[np.clip(best + d, 0, planes - 1), rows, cols] = 2.0
+    return best, c0, lower, higher, masked.min(0)
+
+
+def winners(cost: np.ndarray, apart: int = APART, threads: int = 1) -> tuple[np.ndarray, ...]:
+    """`winners_reference` from the C++ kernel over `threads` threads, or from the reference where the kernel did not
+    build. One pass over memory: one thread was as fast as two (48 x 240 x 320: 4 and 6 ms, numpy 32 ms)."""
+    kernel = load_plane_sweep()
+    if kernel is None:
+        return winners_reference(cost, apart)
+    import torch
+
+    out = kernel.winners(torch.from_numpy(np.ascontiguousarray(cost, np.float32)), int(apart), int(threads))
+    return tuple(t.numpy() for t in out)
+
+
 def plane_sweep(reference: np.ndarray, sources: list[np.ndarray], K: np.ndarray, ref_from_src: list[np.ndarray],
                 depth_range: tuple[float, float], config: MVSConfig = MVSConfig(), reference_cost: bool = False):
     """reference: (H, W) float32 grey; sources: grey images; K (3, 3); ref_from_src: (4, 4) each. `reference_cost`:
-    the cost volume from `cost_volume_reference` rather than the kernel.
+    the cost volume and the winners from `cost_volume_reference` and `winners_reference` rather than the kernel.
 
     Returns depth (H, W) float32 (0 where not confident) and confidence (H, W) bool."""
-    h, w = reference.shape
     k = config.window
     std_r = window_moments(reference, k)[1]
     inv_depths = np.linspace(1.0 / depth_range[1], 1.0 / depth_range[0], config.planes)
     homographies = plane_homographies(K, ref_from_src, inv_depths)
     cost = (cost_volume_reference if reference_cost else cost_volume)(reference, sources, homographies, k)
-    best = np.argmin(cost, 0)
-    rows, cols = np.mgrid[0:h, 0:w]
-    c0 = cost[best, rows, cols]
+    # the best plane, the costs beside it, and the best hypothesis outside its neighbourhood (uniqueness)
+    best, c0, cl, ch, second = (winners_reference if reference_cost else winners)(cost)
     # Sub-plane refinement: a parabola through the best cost and its neighbours (in inverse depth).
-    lo = np.clip(best - 1, 0, config.planes - 1)
-    hi = np.clip(best + 1, 0, config.planes - 1)
-    cl, ch = cost[lo, rows, cols], cost[hi, rows, cols]
     denom = cl - 2 * c0 + ch
     offset = np.where((best > 0) & (best < config.planes - 1) & (denom > 1e-6), 0.5 * (cl - ch) / np.maximum(denom, 1e-6), 0.0)
     step = inv_depths[1] - inv_depths[0]
     inv = inv_depths[best] + np.clip(offset, -0.5, 0.5) * step
-    # Uniqueness: the best hypothesis outside the winner's neighbourhood.
-    masked = cost.copy()
-    for d in (-2, -1, 0, 1, 2):
-        idx = np.clip(best + d, 0, config.planes - 1)
-        masked[idx, rows, cols] = 2.0
-    second = masked.min(0)
     confident = (
         (1.0 - c0 >= config.min_zncc)
         & (second - c0 >= config.uniqueness)

@@ -9,7 +9,8 @@
 // four taps outside the source image read as -1 (OpenCV's constant border), and is valid where its nearest pixel lies
 // in the image. Window sums run over window x window pixels, the reference image's border reflected
 // (cv::BORDER_REFLECT). Per plane and pixel, over the sources whose samples are valid in the whole window:
-// cost = mean(1 - ZNCC), 2 where no source is. Out: cost [P, H, W] float32.
+// cost = mean(1 - ZNCC), 2 where no source is. Out: cost [P, H, W] float32. `winners` then picks each pixel's
+// plane from that volume in one pass (`mvs.winners_reference`, numpy's argmin and masked minimum).
 #include <torch/extension.h>
 
 #include <algorithm>
@@ -222,9 +223,72 @@ torch::Tensor cost_volume(torch::Tensor reference, torch::Tensor sources, torch:
   return cost;
 }
 
+// The winner of each pixel in rows [y0, y1) of a cost volume [P, H, W] (n = H * W): best (the first plane of least
+// cost, numpy's argmin), its cost and its neighbours' (the planes clipped to [0, P - 1]), and the least cost of the
+// planes more than `apart` from best, 2 where there is none above it (`mvs.winners_reference`).
+NERFVO_CLONES void winner_rows(const float* cost, int P, int64_t n, int w, int y0, int y1, int apart, int64_t* best,
+                               float* c0, float* lower, float* higher, float* second) {
+  std::vector<float> least(w), far(w);
+  std::vector<int> plane(w);
+  for (int y = y0; y < y1; ++y) {  // plane by plane along the row: contiguous reads
+    const int64_t row = int64_t(y) * w;
+    std::copy(cost + row, cost + row + w, least.begin());
+    std::fill(plane.begin(), plane.end(), 0);
+    for (int p = 1; p < P; ++p) {
+      const float* c = cost + p * n + row;
+      for (int x = 0; x < w; ++x) {
+        const bool less = c[x] < least[x];
+        least[x] = less ? c[x] : least[x];
+        plane[x] = less ? p : plane[x];
+      }
+    }
+    std::fill(far.begin(), far.end(), 2.0f);
+    for (int p = 0; p < P; ++p) {
+      const float* c = cost + p * n + row;
+      for (int x = 0; x < w; ++x) {
+        const bool outside = p < plane[x] - apart || p > plane[x] + apart;
+        far[x] = outside && c[x] < far[x] ? c[x] : far[x];
+      }
+    }
+    for (int x = 0; x < w; ++x) {
+      const int b = plane[x];
+      const int64_t i = row + x;
+      best[i] = b;
+      c0[i] = least[x];
+      lower[i] = cost[int64_t(std::max(b - 1, 0)) * n + i];
+      higher[i] = cost[int64_t(std::min(b + 1, P - 1)) * n + i];
+      second[i] = far[x];
+    }
+  }
+}
+
+std::vector<torch::Tensor> winners(torch::Tensor cost, int64_t apart, int64_t threads) {
+  TORCH_CHECK(cost.dtype() == torch::kFloat32 && cost.dim() == 3 && cost.is_contiguous() && cost.size(0) >= 1,
+              "plane_sweep: the cost volume is a contiguous float32 [P, H, W] tensor");
+  TORCH_CHECK(apart >= 0, "plane_sweep: apart is not negative");
+  const int P = int(cost.size(0)), h = int(cost.size(1)), w = int(cost.size(2));
+  const int64_t n = int64_t(h) * w;
+  auto best = torch::empty({h, w}, cost.options().dtype(torch::kInt64));
+  auto c0 = torch::empty({h, w}, cost.options()), lower = torch::empty_like(c0), higher = torch::empty_like(c0),
+       second = torch::empty_like(c0);
+  const int workers = int(std::max<int64_t>(1, std::min<int64_t>(threads, h)));
+  auto run = [&](int t) {
+    winner_rows(cost.data_ptr<float>(), P, n, w, int(int64_t(h) * t / workers), int(int64_t(h) * (t + 1) / workers),
+                int(apart), best.data_ptr<int64_t>(), c0.data_ptr<float>(), lower.data_ptr<float>(),
+                higher.data_ptr<float>(), second.data_ptr<float>());
+  };
+  std::vector<std::thread> pool;
+  for (int t = 1; t < workers; ++t) pool.emplace_back(run, t);
+  run(0);
+  for (auto& thread : pool) thread.join();
+  return {best, c0, lower, higher, second};
+}
+
 }  // namespace
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("cost_volume", &cost_volume, "the plane sweep's cost volume [P, H, W] (see the file's comment)",
+        pybind11::call_guard<pybind11::gil_scoped_release>());
+  m.def("winners", &winners, "each pixel's best plane, its cost, its neighbours' and the best far plane's cost",
         pybind11::call_guard<pybind11::gil_scoped_release>());
 }

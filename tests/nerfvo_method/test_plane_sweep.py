@@ -97,3 +97,21 @@ def test_an_image_narrower_than_the_window_has_a_cost_volume_too(plane_sweep_ker
     H = _translations([(0, 0), (1, 0)], 1)
     np.testing.assert_array_equal(mvs.cost_volume(reference, sources, H, 9),
                                   mvs.cost_volume_reference(reference, sources, H, 9))
+
+
+@pytest.mark.parametrize("planes", [1, 3, 6, 48])
+def test_the_kernel_picks_the_reference_s_winners_exactly(plane_sweep_kernel, planes):
+    """Best plane (the first on a tie), its cost, its neighbours' and the best far plane's: numpy's argmin and masked
+    minimum, bit for bit, over any number of threads, with ties, costs of 2 and too few planes for a far one."""
+    rng = np.random.default_rng(planes)
+    cost = rng.uniform(0.0, 2.0, (planes, 37, 53)).astype(np.float32)
+    cost[:, :5] = np.round(cost[:, :5] * 4) / 4  # ties
+    cost[:, 5:9] = 2.0  # no source saw these pixels
+    expected = mvs.winners_reference(cost)
+    for threads in (1, 2, 5):
+        got = mvs.winners(cost, threads=threads)
+        for name, a, b in zip(("best", "cost", "lower", "higher", "second"), got, expected, strict=True):
+            assert a.dtype == b.dtype and a.shape == b.shape == (37, 53), name
+            np.testing.assert_array_equal(a, b, err_msg=name)
+    if planes <= 3:
+        assert (expected[4] == 2.0).all()  # every plane lies beside the best one
