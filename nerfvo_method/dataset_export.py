@@ -184,7 +184,8 @@ class FrameImageWriter:
     def stop(self) -> dict[int, tuple[int, int]]:
         """Stops after the frame in hand; returns the (width, height) of each position written so far."""
         self._stop.set()
-        self._thread.join()
+        if self._thread.ident is not None:  # (started)
+            self._thread.join()
         return dict(self._written)
 
     def _run(self) -> None:

@@ -98,6 +98,10 @@ def process(args: ProcessArgs, console) -> Path:
     from nerfvo_method.dataset_export import parse_frames
 
     parse_frames(args.frames)  # a wrong --frames fails before tracking, not after
+    try:
+        Path(args.output_dir).mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise SystemExit(f"nerfvo-process: {args.output_dir}: the output folder cannot be made ({err})") from None
     started = time.perf_counter()
     outcome = (_track_only if args.refine == 0 else _track_and_refine)(args, console)
     path = _write(args, outcome, started, console)

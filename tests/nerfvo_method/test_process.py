@@ -97,6 +97,14 @@ def test_a_wrong_frames_choice_fails_before_tracking(tiny_sequence, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def test_an_output_folder_that_cannot_be_made_fails_before_tracking(tiny_sequence, tmp_path):
+    (tmp_path / "a_file").write_text("not a folder")
+    out = tmp_path / "a_file" / "out"
+    result = run_command(["nerfvo-process", str(tiny_sequence), str(out), "--frames", "all"], cwd=tmp_path)
+    assert result.returncode != 0 and "Traceback" not in result.stderr, result.stderr[-3000:]
+    assert f"nerfvo-process: {out}: the output folder cannot be made" in result.stderr
+
+
 def test_a_stopped_run_still_writes_its_dataset(tiny_sequence, tmp_path):
     """SIGTERM during --refine: the checkpoint and the trajectories are saved, the dataset is written from them, and
     the exit status is the signal's (143)."""
