@@ -192,10 +192,8 @@ class FrameImageWriter:
         for position in self._positions:
             if self._stop.is_set():
                 return
-            try:
-                image = self._stream.image_or_skip(position)
-                if image is not None:
-                    self._written[position] = write_frame_images(self.out, position, image)
+            try:  # (`image`, not `image_or_skip`: the tracker's process already reports a frame it skips)
+                self._written[position] = write_frame_images(self.out, position, self._stream.image(position))
             except Exception as err:  # noqa: BLE001 - the end's writing meets it again and reports it
                 LOGGER.debug("frame %d: its images are left to the end (%s)", position, err)
                 return
@@ -325,7 +323,7 @@ def export_dataset(run_dir: Path, out: Path, poses: str = "refined", frames: str
         chosen = tracked_frames(run_dir, stream, poses, every, images_written)
     turn = scene_planes(keyframes) if orientation == "planes" else None
     return write_dataset(out, np.asarray(keyframes[0].intrinsics, np.float64), chosen, keyframes, turn,
-                         images_written if every is not None else {})
+                         images_written)
 
 
 def _stream_of(run_dir: Path):

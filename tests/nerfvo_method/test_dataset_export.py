@@ -92,3 +92,24 @@ def test_a_frame_that_cannot_be_read_is_left_to_the_end_s_writing(tiny_sequence,
     assert sorted(writer.stop()) == [0, 1, 2, 3, 4]
     with pytest.raises(DataError, match=bad.name):
         stream.image(5)
+
+
+def test_the_writer_does_not_report_a_frame_the_tracker_skips(tiny_sequence, tmp_path, caplog):
+    """With --skip-bad-frames the tracker's process reports the skipped frame; the writer says nothing of it (it would
+    be reported twice) and ends there, leaving the rest to the end's writing."""
+    import logging
+    import shutil
+
+    from dataparsers.detect import open_stream
+    from nerfvo_method.dataset_export import FrameImageWriter
+
+    root = shutil.copytree(tiny_sequence, tmp_path / "seq")
+    stream = open_stream(root)
+    stream.skip_bad_frames = True
+    bad = stream.records[5].image_path
+    bad.write_bytes(bad.read_bytes()[:40])
+    with caplog.at_level(logging.INFO):
+        writer = FrameImageWriter(tmp_path / "out", stream, range(len(stream))).start()
+        assert writer.wait(60)
+    assert sorted(writer.stop()) == [0, 1, 2, 3, 4]
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
