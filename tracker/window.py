@@ -19,46 +19,58 @@ class SlidingWindow:
     `Tracker`, over its buffers)."""
 
     def trajectory(self) -> Trajectory:
-        """The current estimate of every frame seen so far."""
+        """The current estimate of every frame seen so far: the window's poses, the final ones, and those kept
+        relative to other frames resolved together, a dependency level at a time (a snapshot costs a few batched
+        numpy calls, not a Python loop per frame: it is taken every few frames)."""
         count = len(self.timestamps)
-        current = {int(self.frame_index[s]): self.cam_from_world[s].numpy() for s in range(self.n)}
-        memo: dict[int, tuple[np.ndarray, bool]] = {}
+        cam_from_world = np.empty((count, 4, 4))
+        known = np.zeros(count, bool)  # resolved
+        fixed = np.zeros(count, bool)  # nothing it depends on is still in the window
         settled = self._settled_cam_from_world
-
-        def resolve(index: int) -> tuple[np.ndarray, bool]:
-            """(cam_from_world, settled): settled when nothing it depends on is still in the window."""
+        current = {int(self.frame_index[s]): s for s in range(self.n)}
+        window = self.cam_from_world[: self.n].numpy()
+        pending = []
+        for index in range(count):
             if index in settled:
-                return settled[index], True
-            if index in memo:
-                return memo[index]
-            if index in current:
-                out, fixed = current[index], False
+                cam_from_world[index], known[index], fixed[index] = settled[index], True, True
+            elif index in current:
+                cam_from_world[index], known[index] = window[current[index]], True
             elif index in self.final_cam_from_world:
-                out, fixed = self.final_cam_from_world[index], True
+                cam_from_world[index], known[index], fixed[index] = self.final_cam_from_world[index], True, True
             elif index in self.relative:
-                ref, rel = self.relative[index]
-                base, fixed = resolve(ref)
-                out = rel @ base
-                if index in self.relative_next:
-                    nxt, rel_next, fraction = self.relative_next[index]
-                    other, fixed_next = resolve(nxt)
-                    out = np.linalg.inv(interpolate_world_from_cam(np.linalg.inv(out), np.linalg.inv(rel_next @ other),
-                                                                   fraction))
-                    fixed = fixed and fixed_next
+                pending.append(index)
             else:  # never accepted (e.g. a sequence that ended before anything moved)
-                out, fixed = self.anchor, False
-            if fixed:
-                settled[index] = out
-            memo[index] = (out, fixed)
-            return out, fixed
-
-        poses = np.stack([np.linalg.inv(resolve(i)[0]) for i in range(count)]) if count else np.zeros((0, 4, 4))
+                cam_from_world[index], known[index] = self.anchor, True
+        pending = np.array(pending, np.int64)
+        ref = np.array([self.relative[i][0] for i in pending], np.int64)
+        nxt = np.array([self.relative_next[i][0] if i in self.relative_next else i for i in pending], np.int64)
+        while len(pending):
+            ready = known[ref] & (known[nxt] | (nxt == pending))
+            if not ready.any():
+                raise RuntimeError("the tracker's relative poses depend on each other in a circle")
+            index, before, after = pending[ready], ref[ready], nxt[ready]
+            out = np.stack([self.relative[i][1] for i in index]) @ cam_from_world[before]
+            done_fixed = fixed[before].copy()
+            blend = after != index
+            if blend.any():
+                rows = np.flatnonzero(blend)
+                rel_next = np.stack([self.relative_next[i][1] for i in index[rows]])
+                fraction = np.array([self.relative_next[i][2] for i in index[rows]])
+                out[rows] = np.linalg.inv(interpolate_world_from_cam(
+                    np.linalg.inv(out[rows]), np.linalg.inv(rel_next @ cam_from_world[after[rows]]), fraction))
+                done_fixed[rows] &= fixed[after[rows]]
+            cam_from_world[index], known[index], fixed[index] = out, True, done_fixed
+            for i in index[done_fixed]:
+                settled[int(i)] = cam_from_world[i].copy()
+            pending, ref, nxt = pending[~ready], ref[~ready], nxt[~ready]
+        poses = np.linalg.inv(cam_from_world) if count else np.zeros((0, 4, 4))
+        positions = np.arange(count)
         return Trajectory(
             timestamps=np.array(self.timestamps),
             world_from_cam=poses,
-            keyframe=np.array([i in self.keyframes or i in current for i in range(count)], bool),
-            lost=np.array([i in self.lost for i in range(count)], bool),
-            segment=np.searchsorted(np.array(self.segment_starts, np.int64), np.arange(count), side="right") - 1,
+            keyframe=np.isin(positions, list(self.keyframes | set(current))),
+            lost=np.isin(positions, list(self.lost)),
+            segment=np.searchsorted(np.array(self.segment_starts, np.int64), positions, side="right") - 1,
         )
 
     def _flow_magnitude(self, i: int, j: int) -> float:

@@ -373,3 +373,47 @@ def test_a_loss_re_initialises_and_the_trajectory_marks_the_new_segment(sequence
     assert read_lost_timestamps(path).tolist() == [float(t) for t in lost]
     timestamps, poses = read_tum(path)
     assert np.allclose(poses, trajectory.world_from_cam, atol=1e-6) and len(timestamps) == len(frames)
+
+
+def _trajectory_reference(tracker) -> np.ndarray:
+    """(N, 4, 4) world_from_cam of every frame, each resolved on its own through the frames its pose is kept relative
+    to (the batched `SlidingWindow.trajectory` is checked against it)."""
+    from tracker.trajectory_io import interpolate_world_from_cam
+
+    current = {int(tracker.frame_index[s]): tracker.cam_from_world[s].numpy() for s in range(tracker.n)}
+
+    def resolve(index: int) -> np.ndarray:
+        if index in current:
+            return current[index]
+        if index in tracker.final_cam_from_world:
+            return tracker.final_cam_from_world[index]
+        if index not in tracker.relative:
+            return tracker.anchor
+        ref, rel = tracker.relative[index]
+        out = rel @ resolve(ref)
+        if index in tracker.relative_next:
+            nxt, rel_next, fraction = tracker.relative_next[index]
+            out = np.linalg.inv(interpolate_world_from_cam(np.linalg.inv(out),
+                                                           np.linalg.inv(rel_next @ resolve(nxt)), fraction))
+        return out
+
+    return np.stack([np.linalg.inv(resolve(i)) for i in range(len(tracker.timestamps))])
+
+
+def test_every_snapshot_of_the_trajectory_resolves_each_frame_as_on_its_own(sequence):
+    # A static start (frames kept at an accepted frame's pose), the keyframe rule's removals (poses blended between
+    # two neighbours) and a small window (keyframes leave it as final, and what depends on them settles).
+    tracker = Tracker(TrackerConfig(keyframe_threshold=2.0, removal_window=8), sequence.intrinsics.as_array())
+    first = sequence.image(0)
+    for i in range(5):
+        tracker(float(i), first)
+    for i in range(5, 125):
+        tracker(float(i), sequence.image(i - 5))
+        if i % 10 == 0:
+            snapshot = tracker.trajectory()
+            assert len(snapshot.world_from_cam) == i + 1
+            np.testing.assert_allclose(snapshot.world_from_cam, _trajectory_reference(tracker), rtol=0, atol=1e-12)
+    assert tracker.relative_next and tracker.final_cam_from_world and tracker._settled_cam_from_world
+    trajectory, _ = tracker.terminate()
+    np.testing.assert_allclose(trajectory.world_from_cam, _trajectory_reference(tracker), rtol=0, atol=1e-12)
+    assert trajectory.keyframe.sum() == len(tracker.keyframes | {int(f) for f in tracker.frame_index[: tracker.n]})
