@@ -72,13 +72,14 @@ def run_process(root: Path, selection: dict, refine: int, work: Path, extra: tup
 
 
 def colmap_dataset(stream, registered: np.ndarray, poses: np.ndarray, out: Path) -> Path:
-    """COLMAP's registered frames as a nerfstudio dataset, written as nerfvo-process writes its own."""
-    from nerfvo_method.dataset_export import DatasetFrame, write_dataset
+    """COLMAP's registered frames as a nerfstudio dataset, written as nerfvo-process writes its own (the same image
+    format: both NeRFs are scored on the same images)."""
+    from nerfvo_method.dataset_export import DatasetFrame, image_suffix, write_dataset
 
     intr = stream.intrinsics
     frames = (DatasetFrame(i, stream.records[i].timestamp, poses[i], stream.image(i))
               for i in np.flatnonzero(registered))
-    return write_dataset(out, (intr.fx, intr.fy, intr.cx, intr.cy), frames, [])
+    return write_dataset(out, (intr.fx, intr.fy, intr.cx, intr.cy), frames, [], suffix=image_suffix(stream))
 
 
 def world_rotation(estimate: np.ndarray, gt: np.ndarray) -> np.ndarray:

@@ -6,7 +6,8 @@ nerfstudio method trains from nerfvo's poses (`ns-train nerfacto --data OUT`).
                                scale, turned to the scene's planes: manhattan.py), depth_file_path where every
                                frame has a dense prior; applied_transform (that turn: dataset world from the
                                tracker's), orientation_override "none" (nerfstudio keeps the turn); ply_file_path
-    OUT/images/frame_NNNNNN.png  the images (NNNNNN: the stream position); images_2/, images_4/ at 1/2 and 1/4 size
+    OUT/images/frame_NNNNNN.jpg  the images (NNNNNN: the stream position), JPEG where the input frames are JPEG files
+                               (as ns-process-data copies them), else PNG; images_2/, images_4/ at 1/2 and 1/4 size
     OUT/depth/frame_NNNNNN.png   the dense prior's z-depth, uint16 in thousandths of the tracker's unit; depths_2/,
                                depths_4/ subsampled
     OUT/sparse_pc.ply          the tracker's patches, in the world, coloured from their keyframes
@@ -43,8 +44,12 @@ IMAGE_FOLDERS = ("images", *(f"images_{f}" for f in DOWNSCALES))
 """The image folders at factors 1, *DOWNSCALES (nerfstudio reads images_F/ for --downscale-factor F)."""
 DEPTH_FOLDERS = ("depth", *(f"depths_{f}" for f in DOWNSCALES))
 """The depth folders at the same factors (depths_F/: nerfstudio's name for the downscaled depth)."""
-FRAME_FILES = "frame_[0-9][0-9][0-9][0-9][0-9][0-9].png"
-"""The glob of the frame files `frame_file_name` names (frame_NNNNNN.png, NNNNNN the stream position)."""
+FRAME_FILES = "frame_[0-9][0-9][0-9][0-9][0-9][0-9].*"
+"""The glob of the frame files `frame_file_name` names (frame_NNNNNN.png or .jpg, NNNNNN the stream position)."""
+IMAGE_SUFFIXES = (".png", ".jpg")
+"""The suffixes of the dataset's image files: PNG (lossless; depths always), or JPEG for frames read from JPEG files."""
+JPEG_QUALITY = 95
+"""The quality of the dataset's JPEG images (OpenCV's default)."""
 
 
 @dataclass(frozen=True)
@@ -136,23 +141,35 @@ def tracked_frames(run_dir: Path, stream, poses: str, every: int, images_written
         yield DatasetFrame(position, float(timestamps[position]), world_from_cam[position], image)
 
 
-def frame_file_name(position: int) -> str:
-    """The file name of stream position `position`'s image (and depth) in each of the dataset's folders."""
-    return f"frame_{position:06d}.png"
+def frame_file_name(position: int, suffix: str = ".png") -> str:
+    """The file name of stream position `position`'s image (of `suffix`) or depth (PNG) in the dataset's folders."""
+    return f"frame_{position:06d}{suffix}"
 
 
-def write_frame_images(out: Path, position: int, image: np.ndarray) -> tuple[int, int]:
-    """Writes one frame's (H, W, 3) uint8 RGB image into the dataset `out` at full size and at each of `DOWNSCALES`
-    (the folders exist); returns its (width, height)."""
-    name = frame_file_name(position)
+def image_suffix(stream) -> str:
+    """".jpg" where every frame of `stream` is read from a JPEG file (its images are written as JPEG, as
+    ns-process-data keeps the input's format; a PNG of a 12-megapixel photo is about five times the JPEG's size and
+    takes several times as long to write), else ".png" (PNG files, videos: lossless, as ns-process-data extracts a
+    video's frames)."""
+    jpeg = all(r.video_index is None and r.image_path.suffix.lower() in (".jpg", ".jpeg") for r in stream.records)
+    return ".jpg" if jpeg else ".png"
+
+
+def write_frame_images(out: Path, position: int, image: np.ndarray, suffix: str = ".png") -> tuple[int, int]:
+    """Writes one frame's (H, W, 3) uint8 RGB image into the dataset `out` as `suffix` (".png" or ".jpg") at full size
+    and at each of `DOWNSCALES` (the folders exist); returns its (width, height)."""
+    if suffix not in IMAGE_SUFFIXES:
+        raise ValueError(f"image suffix {suffix!r}: expected one of {IMAGE_SUFFIXES}")
+    name = frame_file_name(position, suffix)
+    options = [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY] if suffix == ".jpg" else []
     bgr = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
     size = bgr.shape[1], bgr.shape[0]
-    if not cv2.imwrite(str(out / IMAGE_FOLDERS[0] / name), bgr):
+    if not cv2.imwrite(str(out / IMAGE_FOLDERS[0] / name), bgr, options):
         raise OSError(f"{out / IMAGE_FOLDERS[0] / name}: could not write the image")
     for factor, folder in zip(DOWNSCALES, IMAGE_FOLDERS[1:]):
         # nerfstudio scales the intrinsics by 1 / F for images_F/.
         small = cv2.resize(bgr, (size[0] // factor, size[1] // factor), interpolation=cv2.INTER_AREA)
-        if not cv2.imwrite(str(out / folder / name), small):
+        if not cv2.imwrite(str(out / folder / name), small, options):
             raise OSError(f"{out / folder / name}: could not write the image")
     return size
 
@@ -165,6 +182,7 @@ class FrameImageWriter:
     def __init__(self, out: Path, stream, positions: Iterable[int]):
         self.out = Path(out)
         self._stream, self._positions = stream.select(), list(positions)
+        self.suffix = image_suffix(stream)
         self._written: dict[int, tuple[int, int]] = {}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="nerfvo-dataset-images", daemon=True)
@@ -193,19 +211,20 @@ class FrameImageWriter:
             if self._stop.is_set():
                 return
             try:  # (`image`, not `image_or_skip`: the tracker's process already reports a frame it skips)
-                self._written[position] = write_frame_images(self.out, position, self._stream.image(position))
+                self._written[position] = write_frame_images(self.out, position, self._stream.image(position),
+                                                             self.suffix)
             except Exception as err:  # noqa: BLE001 - the end's writing meets it again and reports it
                 LOGGER.debug("frame %d: its images are left to the end (%s)", position, err)
                 return
 
 
-def _write_frame(out: Path, frame: DatasetFrame, size: Optional[tuple[int, int]] = None) -> dict:
-    """Writes one frame's images (unless it has none: they are written, `size` its (width, height)) and depth into
-    the dataset `out`; returns its transforms.json entry, with the image's (width, height) as "size"."""
+def _write_frame(out: Path, frame: DatasetFrame, suffix: str, size: Optional[tuple[int, int]] = None) -> dict:
+    """Writes one frame's images as `suffix` (unless it has none: they are written, `size` its (width, height)) and
+    depth into the dataset `out`; returns its transforms.json entry, with the image's (width, height) as "size"."""
     name = frame_file_name(frame.position)
     if frame.image is not None:
-        size = write_frame_images(out, frame.position, frame.image)
-    entry = {"file_path": f"{IMAGE_FOLDERS[0]}/{name}",
+        size = write_frame_images(out, frame.position, frame.image, suffix)
+    entry = {"file_path": f"{IMAGE_FOLDERS[0]}/{frame_file_name(frame.position, suffix)}",
              "transform_matrix": opencv_to_nerfstudio(frame.world_from_cam).tolist(),
              "timestamp": frame.timestamp, "size": size}
     if frame.depth is not None:
@@ -220,11 +239,12 @@ def _write_frame(out: Path, frame: DatasetFrame, size: Optional[tuple[int, int]]
 
 
 def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[DatasetFrame], keyframes: list,
-                  turn: Optional[ManhattanFrame] = None, images_written: Mapping[int, tuple[int, int]] = {}) -> Path:
-    """Writes `frames` (images, depth where each has it, poses), PINHOLE intrinsics (fx, fy, cx, cy, OpenCV pixel
-    centres) and the keyframes' patches (none: no point cloud) as a nerfstudio dataset in `out`, its world turned by
-    `turn` (None: the frames' world); `images_written`: the (width, height) of the frames without an image, whose image
-    files are in `out` already. Returns the path of transforms.json."""
+                  turn: Optional[ManhattanFrame] = None, images_written: Mapping[int, tuple[int, int]] = {},
+                  suffix: str = ".png") -> Path:
+    """Writes `frames` (images as `suffix`, depth where each has it, poses), PINHOLE intrinsics (fx, fy, cx, cy, OpenCV
+    pixel centres) and the keyframes' patches (none: no point cloud) as a nerfstudio dataset in `out`, its world turned
+    by `turn` (None: the frames' world); `images_written`: the (width, height) of the frames without an image, whose
+    image files are in `out` already. Returns the path of transforms.json."""
     out = Path(out)
     dataset_from_world = np.eye(4)
     if turn is not None:
@@ -239,7 +259,7 @@ def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[Datas
     with ThreadPoolExecutor(2, thread_name_prefix="nerfvo-export") as pool:
         pending: deque = deque()
         for frame in frames:
-            pending.append(pool.submit(_write_frame, out, frame, images_written.get(frame.position)))
+            pending.append(pool.submit(_write_frame, out, frame, suffix, images_written.get(frame.position)))
             if len(pending) >= WRITES_IN_FLIGHT:
                 written.append(pending.popleft().result())
         written.extend(job.result() for job in pending)
@@ -292,12 +312,13 @@ def write_point_cloud(path: Path, points: np.ndarray, colours: np.ndarray) -> No
 
 def _remove_stale_frames(out: Path, written: list[dict], with_cloud: bool) -> None:
     """Removes what an earlier export into `out` left that transforms.json no longer lists: frame images and depths
-    of this module's naming (`FRAME_FILES`) in its folders, and a point cloud where none was written."""
+    of this module's naming (`FRAME_FILES`, of either image suffix) in its folders, and a point cloud where none was
+    written."""
     images = {Path(e["file_path"]).name for e in written}
     depths = {Path(e["depth_file_path"]).name for e in written if "depth_file_path" in e}
     folders = [*((f, images) for f in IMAGE_FOLDERS), *((f, depths) for f in DEPTH_FOLDERS)]
     stale = [p for folder, keep in folders if (out / folder).is_dir()
-             for p in (out / folder).glob(FRAME_FILES) if p.name not in keep]
+             for p in (out / folder).glob(FRAME_FILES) if p.suffix in IMAGE_SUFFIXES and p.name not in keep]
     if not with_cloud and (out / "sparse_pc.ply").is_file():
         stale.append(out / "sparse_pc.ply")
     for p in stale:
@@ -312,7 +333,9 @@ def export_dataset(run_dir: Path, out: Path, poses: str = "refined", frames: str
     """Writes the dataset of the run in `run_dir` to `out`: its keyframes, or its tracked frames read from `stream`
     (the run's frame stream, opened from its config.yml where not given), in the world `orientation` names.
     `keyframes`: the run's keyframes where the caller has read them already; `images_written`: the (width, height) of
-    the tracked frames whose image files are in `out` already (`FrameImageWriter`). Returns transforms.json's path."""
+    the tracked frames whose image files are in `out` already (`FrameImageWriter`). The images are JPEG where the
+    stream's frames are JPEG files (`image_suffix`; PNG for keyframes exported without the stream). Returns
+    transforms.json's path."""
     run_dir = Path(run_dir)
     every = parse_frames(frames)
     keyframes = keyframes if keyframes else run_keyframes(run_dir)
@@ -322,8 +345,9 @@ def export_dataset(run_dir: Path, out: Path, poses: str = "refined", frames: str
         stream = stream if stream is not None else _stream_of(run_dir)
         chosen = tracked_frames(run_dir, stream, poses, every, images_written)
     turn = scene_planes(keyframes) if orientation == "planes" else None
+    suffix = image_suffix(stream) if stream is not None else ".png"
     return write_dataset(out, np.asarray(keyframes[0].intrinsics, np.float64), chosen, keyframes, turn,
-                         images_written)
+                         images_written, suffix)
 
 
 def _stream_of(run_dir: Path):

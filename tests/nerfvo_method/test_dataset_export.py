@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -59,6 +60,7 @@ def test_images_written_during_tracking_make_the_same_dataset(tiny_sequence, tmp
     stream = open_stream(tiny_sequence)
     intrinsics = [stream.intrinsics.fx, stream.intrinsics.fy, stream.intrinsics.cx, stream.intrinsics.cy]
     writer = FrameImageWriter(tmp_path / "during", stream, range(0, len(stream), 2)).start()
+    assert writer.suffix == ".jpg"  # the sequence's frames are JPEG files
     assert writer.wait(60)
     written = writer.stop()
     assert sorted(written) == list(range(0, len(stream), 2))
@@ -66,7 +68,7 @@ def test_images_written_during_tracking_make_the_same_dataset(tiny_sequence, tmp
     for out, images_written in ((tmp_path / "during", written), (tmp_path / "after", {})):
         frames = [DatasetFrame(p, 0.1 * p, np.eye(4), None if p in images_written else stream.image(p))
                   for p in range(0, len(stream), 2)]
-        write_dataset(out, intrinsics, frames, keyframes=[], images_written=images_written)
+        write_dataset(out, intrinsics, frames, keyframes=[], images_written=images_written, suffix=writer.suffix)
     files = sorted(p.relative_to(tmp_path / "after") for p in (tmp_path / "after").rglob("*") if p.is_file())
     assert len(files) == 1 + 3 * len(written)
     assert files == sorted(p.relative_to(tmp_path / "during") for p in (tmp_path / "during").rglob("*") if p.is_file())
@@ -113,3 +115,42 @@ def test_the_writer_does_not_report_a_frame_the_tracker_skips(tiny_sequence, tmp
         assert writer.wait(60)
     assert sorted(writer.stop()) == [0, 1, 2, 3, 4]
     assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
+
+
+def test_the_images_keep_the_input_s_format_and_a_re_export_in_the_other_leaves_no_stale_image(tiny_sequence, tmp_path):
+    """Frames read from JPEG files are written as JPEG (as ns-process-data keeps them), close to the frames as read;
+    PNG files and videos as PNG; depths always as 16-bit PNG. Exported again as PNG, no JPEG image is left."""
+    import cv2
+
+    from dataparsers.detect import open_stream
+    from dataparsers.stream import FrameRecord
+    from nerfvo_method.dataset_export import image_suffix
+
+    stream = open_stream(tiny_sequence)
+    assert image_suffix(stream) == ".jpg"
+    png_records = [FrameRecord(0.0, tmp_path / "a.png"), FrameRecord(1.0, tmp_path / "b.JPG")]
+    video_records = [FrameRecord(float(i), tmp_path / "clip.mp4", video_index=i) for i in range(2)]
+    for records in (png_records, video_records):
+        assert image_suffix(SimpleNamespace(records=records)) == ".png"
+    assert image_suffix(SimpleNamespace(records=[FrameRecord(0.0, tmp_path / "a.JPEG")])) == ".jpg"
+
+    out = tmp_path / "dataset"
+    intrinsics = [stream.intrinsics.fx, stream.intrinsics.fy, stream.intrinsics.cx, stream.intrinsics.cy]
+    frames = [DatasetFrame(p, 0.1 * p, np.eye(4), stream.image(p), np.full(stream.image(p).shape[:2], 1.5))
+              for p in range(4)]
+    transforms = json.loads(write_dataset(out, intrinsics, frames, [], suffix=".jpg").read_text())
+    assert [f["file_path"] for f in transforms["frames"]] == [f"images/frame_{p:06d}.jpg" for p in range(4)]
+    assert [f["depth_file_path"] for f in transforms["frames"]] == [f"depth/frame_{p:06d}.png" for p in range(4)]
+    for frame in frames:
+        image = cv2.cvtColor(cv2.imread(str(out / f"images/frame_{frame.position:06d}.jpg")), cv2.COLOR_BGR2RGB)
+        assert np.abs(image.astype(float) - frame.image).mean() < 3.0  # JPEG at quality 95
+        depth = cv2.imread(str(out / f"depth/frame_{frame.position:06d}.png"), cv2.IMREAD_UNCHANGED)
+        assert depth.dtype == np.uint16 and (depth == 1500).all()
+    assert len(list((out / "images_4").glob("frame_*.jpg"))) == 4
+
+    write_dataset(out, intrinsics, frames[:2], [], suffix=".png")
+    for folder in ("images", "images_2", "images_4"):
+        assert sorted(p.name for p in (out / folder).iterdir()) == ["frame_000000.png", "frame_000001.png"], folder
+    assert sorted(p.name for p in (out / "depth").iterdir()) == ["frame_000000.png", "frame_000001.png"]
+    with pytest.raises(ValueError, match="image suffix"):
+        write_dataset(out, intrinsics, frames[:1], [], suffix=".tif")

@@ -167,7 +167,7 @@ def test_a_stopped_tracking_still_writes_its_dataset(tiny_sequence, tmp_path):
     assert 50 <= len(frames) < 3000 and all((out / f["file_path"]).is_file() for f in frames)
     # (the images written ahead of the tracking, past where it stopped, are removed)
     for folder in ("images", "images_2", "images_4"):
-        assert len(list((out / folder).glob("*.png"))) == len(frames), folder
+        assert len(list((out / folder).glob("frame_*.jpg"))) == len(frames), folder
 
 
 def test_a_bad_frame_ends_tracking_and_every_keyframe_before_it_is_written(tiny_sequence, tmp_path):
