@@ -32,10 +32,13 @@ def load_plane_sweep(verbose: bool = False) -> Optional[ModuleType]:
 
 @dataclass(frozen=True)
 class MVSConfig:
+    max_side: int = 640
+    """Longest image side (pixels) the stereo runs at: larger keyframes are matched at an integer fraction of their
+    size and their prior brought back to it (each pixel its stereo pixel's value)."""
     planes: int = 48
     """Depth hypotheses (uniform in inverse depth)."""
     window: int = 9
-    """ZNCC window side in pixels."""
+    """ZNCC window side in pixels (at the stereo's size)."""
     min_zncc: float = 0.3
     """Pixels whose best matching score is below this are not confident."""
     uniqueness: float = 0.005
@@ -45,7 +48,7 @@ class MVSConfig:
     range_margin: float = 1.5
     """The depth range is the trimmed patch depths' [min / margin, max * margin]."""
     normal_sigma: float = 8.0
-    """Gaussian sigma (pixels) of the robust smoothing of the stereo inverse depth that the normals are taken from."""
+    """Gaussian sigma (pixels at the stereo's size) of the robust smoothing of the stereo inverse depth that the normals are taken from."""
     normal_max_residual: float = 0.05
     """A normal is confident where its neighbourhood's RMS relative depth residual to the smoothed surface is below
     this (planar, consistent matches)."""

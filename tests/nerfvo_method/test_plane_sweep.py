@@ -115,3 +115,46 @@ def test_the_kernel_picks_the_reference_s_winners_exactly(plane_sweep_kernel, pl
             np.testing.assert_array_equal(a, b, err_msg=name)
     if planes <= 3:
         assert (expected[4] == 2.0).all()  # every plane lies beside the best one
+
+
+def test_the_stereo_divides_a_large_image_to_its_size_limit():
+    from nerfvo_method.dense.backends.mvs import stereo_factor
+
+    assert [stereo_factor(w, h, 640) for w, h in ((320, 240), (640, 480), (641, 480), (1920, 1080), (1440, 1920))] \
+        == [1, 1, 2, 3, 3]
+
+
+def test_a_keyframe_over_the_size_limit_gets_the_prior_of_its_stereo_size_pixel_for_pixel():
+    """A textured plane's keyframe and neighbours at 160x120, and the same at twice the size (each pixel doubled,
+    intrinsics and patches to match): with `max_side` 80 both are matched at 80x60, and the large keyframe's prior is
+    the small one's with each value covering its 2x2 pixels. The small one finds the plane."""
+    from nerfvo_method.dense.backend import PriorInputs
+    from nerfvo_method.dense.backends.mvs import compute
+    from tracker.keyframe import Keyframe
+
+    h, w, f, depth = 60, 80, 60.0, 2.0
+    texture = np.clip(_texture(11, (h + 40, w + 60)) * 1.0, 0, 255)
+    rng = np.random.default_rng(5)
+    uv = rng.uniform([5, 5], [w - 6, h - 6], (64, 2))
+
+    def keyframe(k: int, baseline: float, scale: int) -> Keyframe:
+        shift = f * baseline / depth
+        grey = cv2.warpAffine(texture, np.float32([[1, 0, -30 - shift], [0, 1, -20]]), (w, h), flags=cv2.INTER_LINEAR)
+        image = np.repeat(np.repeat(np.round(grey).astype(np.uint8), scale, 0), scale, 1)
+        pose = np.eye(4)
+        pose[0, 3] = baseline
+        centre = lambda c: (c + 0.5) * scale - 0.5  # noqa: E731
+        return Keyframe(k, float(k), np.repeat(image[..., None], 3, 2),
+                        np.array([f * scale, f * scale, centre(w / 2), centre(h / 2)]), pose,
+                        (uv + 0.5) * scale - 0.5, np.full(len(uv), depth))
+
+    config = mvs.MVSConfig(max_side=80)
+    priors = [compute(keyframe(0, 0.0, s), PriorInputs([keyframe(1, -0.4, s), keyframe(2, 0.4, s)], mvs=config))
+              for s in (1, 2)]
+    small, large = priors
+    assert small.depth.shape == (h, w) and large.depth.shape == (2 * h, 2 * w)
+    good = small.depth_confidence & (np.abs(small.depth - depth) < 0.02 * depth)
+    assert good.mean() > 0.5, (small.depth_confidence.mean(), good.mean())
+    doubled = lambda x: np.repeat(np.repeat(x, 2, 0), 2, 1)  # noqa: E731
+    for name in ("depth", "depth_confidence", "normal", "normal_confidence"):
+        np.testing.assert_array_equal(getattr(large, name), doubled(getattr(small, name)), err_msg=name)

@@ -1,4 +1,5 @@
-"""Plane-sweep stereo against the neighbouring keyframes (the default): at the tracker's scale already."""
+"""Plane-sweep stereo against the neighbouring keyframes (the default): at the tracker's scale already, at an image
+size of at most `MVSConfig.max_side` pixels on the longest side."""
 
 from __future__ import annotations
 
@@ -17,25 +18,53 @@ def _grey(image: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
 
 
+def stereo_factor(width: int, height: int, max_side: int) -> int:
+    """The integer factor the stereo divides a (width, height) image by: the least that brings its longest side to
+    at most `max_side` pixels (1 for an image within it)."""
+    return max(1, -(-max(width, height) // max(1, max_side)))
+
+
+def _at_stereo_size(grey: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    return grey if grey.shape[::-1] == size else cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
+
+
+def _to_image_size(prior: DensePrior, size: tuple[int, int]) -> DensePrior:
+    """The prior of the stereo's image at the keyframe's (width, height): each pixel takes the value of the stereo
+    pixel it lies in (no depth is made up between a foreground and a background)."""
+    if prior.depth.shape[::-1] == size:
+        return prior
+    near = lambda x: cv2.resize(x, size, interpolation=cv2.INTER_NEAREST)  # noqa: E731
+    return DensePrior(near(prior.depth), near(prior.depth_confidence.astype(np.uint8)).astype(bool),
+                      near(np.ascontiguousarray(prior.normal, np.float32)),
+                      near(prior.normal_confidence.astype(np.uint8)).astype(bool))
+
+
 def compute(keyframe: Keyframe, inputs: PriorInputs) -> DensePrior:
     if not inputs.neighbours:
         raise ValueError("multi-view stereo needs at least one neighbouring keyframe")
     mvs = inputs.mvs
-    fx, fy, cx, cy = keyframe.intrinsics
-    K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+    h, w = keyframe.image.shape[:2]
+    factor = stereo_factor(w, h, mvs.max_side)
+    size = (w // factor, h // factor)
+    intrinsics, patch_uv = np.asarray(keyframe.intrinsics, np.float64)[:4], keyframe.patch_uv
+    if factor > 1:  # the intrinsics and patch pixels at that size (pixel centres at integers)
+        sx, sy = size[0] / w, size[1] / h
+        fx, fy, cx, cy = intrinsics
+        intrinsics = np.array([fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5])
+        patch_uv = (np.asarray(patch_uv, np.float64) + 0.5) * [sx, sy] - 0.5
+    K = np.array([[intrinsics[0], 0, intrinsics[2]], [0, intrinsics[1], intrinsics[3]], [0, 0, 1.0]])
     d = keyframe.patch_depth[trim_outliers(keyframe.patch_depth)]
     depth_range = (float(d.min()) / mvs.range_margin, float(d.max()) * mvs.range_margin)
     cam_from_world = np.linalg.inv(keyframe.world_from_cam)
     depth, confident = plane_sweep(
-        _grey(keyframe.image), [_grey(n.image) for n in inputs.neighbours], K,
-        [cam_from_world @ n.world_from_cam for n in inputs.neighbours], depth_range, mvs,
+        _at_stereo_size(_grey(keyframe.image), size), [_at_stereo_size(_grey(n.image), size) for n in inputs.neighbours],
+        K, [cam_from_world @ n.world_from_cam for n in inputs.neighbours], depth_range, mvs,
     )
     if inputs.alignment != "none":
-        depth = align(inputs.alignment, depth.astype(np.float64), keyframe.patch_uv, keyframe.patch_depth)
+        depth = align(inputs.alignment, depth.astype(np.float64), patch_uv, keyframe.patch_depth)
     confident = confident & (depth > 0)
-    normal, normal_ok = stereo_normals(depth, confident, keyframe.intrinsics, mvs.normal_sigma,
-                                       mvs.normal_max_residual)
-    return DensePrior(depth.astype(np.float32), confident, normal, normal_ok)
+    normal, normal_ok = stereo_normals(depth, confident, intrinsics, mvs.normal_sigma, mvs.normal_max_residual)
+    return _to_image_size(DensePrior(depth.astype(np.float32), confident, normal, normal_ok), (w, h))
 
 
 BACKEND = PriorBackend(name="mvs", compute=compute, needs_neighbours=True)
