@@ -7,7 +7,8 @@ nerfstudio method trains from nerfvo's poses (`ns-train nerfacto --data OUT`).
                                frame has a dense prior; applied_transform (that turn: dataset world from the
                                tracker's), orientation_override "none" (nerfstudio keeps the turn); ply_file_path
     OUT/images/frame_NNNNNN.jpg  the images (NNNNNN: the stream position), JPEG where the input frames are JPEG files
-                               (as ns-process-data copies them), else PNG; images_2/, images_4/ at 1/2 and 1/4 size
+                               (copied where the frames are the files' pixels, as ns-process-data copies them), else
+                               PNG; images_2/, images_4/ at 1/2 and 1/4 size
     OUT/depth/frame_NNNNNN.png   the dense prior's z-depth, uint16 in thousandths of the tracker's unit; depths_2/,
                                depths_4/ subsampled
     OUT/sparse_pc.ply          the tracker's patches, in the world, coloured from their keyframes
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import json
 import logging
+import shutil
 import threading
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
@@ -61,6 +63,7 @@ class DatasetFrame:
     world_from_cam: np.ndarray  # (4, 4)
     image: Optional[np.ndarray]  # (H, W, 3) uint8 RGB; None: its image files are written already (FrameImageWriter)
     depth: Optional[np.ndarray] = None  # (H, W) z-depth, the tracker's unit
+    source: Optional[Path] = None  # a JPEG file holding `image`'s pixels as stored, copied as the full-size image
 
 
 def parse_frames(frames: str) -> Optional[int]:
@@ -138,7 +141,8 @@ def tracked_frames(run_dir: Path, stream, poses: str, every: int, images_written
         if np.any(np.abs(lost - timestamps[position]) < 1e-6):
             continue
         image = None if position in images_written else stream.image(position)
-        yield DatasetFrame(position, float(timestamps[position]), world_from_cam[position], image)
+        yield DatasetFrame(position, float(timestamps[position]), world_from_cam[position], image,
+                           source=None if image is None else copyable_source(stream, position))
 
 
 def frame_file_name(position: int, suffix: str = ".png") -> str:
@@ -155,16 +159,41 @@ def image_suffix(stream) -> str:
     return ".jpg" if jpeg else ".png"
 
 
-def write_frame_images(out: Path, position: int, image: np.ndarray, suffix: str = ".png") -> tuple[int, int]:
+def copyable_source(stream, position: int) -> Optional[Path]:
+    """The JPEG file of `stream`'s frame at `position` where the dataset's full-size image can be a copy of it, as
+    ns-process-data copies its images (no generation loss, no encoding): the stream gives the file's pixels as they
+    are (no undistortion, no resize), in RGB, and the file has no EXIF turn (OpenCV turns the pixels by it, nerfstudio
+    reads them as stored). None otherwise (the image is encoded from the frame)."""
+    record, native = stream.records[position], stream.native_intrinsics
+    if record.video_index is not None or record.image_path.suffix.lower() not in (".jpg", ".jpeg"):
+        return None
+    if stream.resize not in (None, (native.width, native.height)) or any(abs(d) > 0 for d in native.distortion or ()):
+        return None
+    from PIL import Image
+
+    try:
+        with Image.open(record.image_path) as file:  # (the header alone)
+            if file.mode != "RGB" or file.size != (native.width, native.height) or file.getexif().get(0x0112, 1) != 1:
+                return None
+    except (OSError, ValueError, SyntaxError):
+        return None
+    return record.image_path
+
+
+def write_frame_images(out: Path, position: int, image: np.ndarray, suffix: str = ".png",
+                       source: Optional[Path] = None) -> tuple[int, int]:
     """Writes one frame's (H, W, 3) uint8 RGB image into the dataset `out` as `suffix` (".png" or ".jpg") at full size
-    and at each of `DOWNSCALES` (the folders exist); returns its (width, height)."""
+    (a copy of `source`, a JPEG file with the image's pixels, where given with ".jpg") and at each of `DOWNSCALES`
+    (the folders exist); returns its (width, height)."""
     if suffix not in IMAGE_SUFFIXES:
         raise ValueError(f"image suffix {suffix!r}: expected one of {IMAGE_SUFFIXES}")
     name = frame_file_name(position, suffix)
     options = [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY] if suffix == ".jpg" else []
     bgr = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
     size = bgr.shape[1], bgr.shape[0]
-    if not cv2.imwrite(str(out / IMAGE_FOLDERS[0] / name), bgr, options):
+    if source is not None and suffix == ".jpg":
+        shutil.copyfile(source, out / IMAGE_FOLDERS[0] / name)
+    elif not cv2.imwrite(str(out / IMAGE_FOLDERS[0] / name), bgr, options):
         raise OSError(f"{out / IMAGE_FOLDERS[0] / name}: could not write the image")
     for factor, folder in zip(DOWNSCALES, IMAGE_FOLDERS[1:]):
         # nerfstudio scales the intrinsics by 1 / F for images_F/.
@@ -212,7 +241,7 @@ class FrameImageWriter:
                 return
             try:  # (`image`, not `image_or_skip`: the tracker's process already reports a frame it skips)
                 self._written[position] = write_frame_images(self.out, position, self._stream.image(position),
-                                                             self.suffix)
+                                                             self.suffix, copyable_source(self._stream, position))
             except Exception as err:  # noqa: BLE001 - the end's writing meets it again and reports it
                 LOGGER.debug("frame %d: its images are left to the end (%s)", position, err)
                 return
@@ -223,7 +252,7 @@ def _write_frame(out: Path, frame: DatasetFrame, suffix: str, size: Optional[tup
     depth into the dataset `out`; returns its transforms.json entry, with the image's (width, height) as "size"."""
     name = frame_file_name(frame.position)
     if frame.image is not None:
-        size = write_frame_images(out, frame.position, frame.image, suffix)
+        size = write_frame_images(out, frame.position, frame.image, suffix, frame.source)
     entry = {"file_path": f"{IMAGE_FOLDERS[0]}/{frame_file_name(frame.position, suffix)}",
              "transform_matrix": opencv_to_nerfstudio(frame.world_from_cam).tolist(),
              "timestamp": frame.timestamp, "size": size}
@@ -341,6 +370,8 @@ def export_dataset(run_dir: Path, out: Path, poses: str = "refined", frames: str
     keyframes = keyframes if keyframes else run_keyframes(run_dir)
     if every is None:
         chosen: Iterable[DatasetFrame] = keyframe_frames(run_dir, keyframes, poses)
+        if stream is not None:  # (a keyframe's image is its stream frame)
+            chosen = [replace(f, source=copyable_source(stream, f.position)) for f in chosen]
     else:
         stream = stream if stream is not None else _stream_of(run_dir)
         chosen = tracked_frames(run_dir, stream, poses, every, images_written)

@@ -55,7 +55,7 @@ def test_images_written_during_tracking_make_the_same_dataset(tiny_sequence, tmp
     """`FrameImageWriter`'s image files, then `write_dataset` given them: the same transforms.json and the same files,
     byte for byte, as `write_dataset` writing every image itself."""
     from dataparsers.detect import open_stream
-    from nerfvo_method.dataset_export import FrameImageWriter
+    from nerfvo_method.dataset_export import FrameImageWriter, copyable_source
 
     stream = open_stream(tiny_sequence)
     intrinsics = [stream.intrinsics.fx, stream.intrinsics.fy, stream.intrinsics.cx, stream.intrinsics.cy]
@@ -66,8 +66,8 @@ def test_images_written_during_tracking_make_the_same_dataset(tiny_sequence, tmp
     assert sorted(written) == list(range(0, len(stream), 2))
     assert set(written.values()) == {(stream.intrinsics.width, stream.intrinsics.height)}
     for out, images_written in ((tmp_path / "during", written), (tmp_path / "after", {})):
-        frames = [DatasetFrame(p, 0.1 * p, np.eye(4), None if p in images_written else stream.image(p))
-                  for p in range(0, len(stream), 2)]
+        frames = [DatasetFrame(p, 0.1 * p, np.eye(4), None if p in images_written else stream.image(p),
+                               source=copyable_source(stream, p)) for p in range(0, len(stream), 2)]
         write_dataset(out, intrinsics, frames, keyframes=[], images_written=images_written, suffix=writer.suffix)
     files = sorted(p.relative_to(tmp_path / "after") for p in (tmp_path / "after").rglob("*") if p.is_file())
     assert len(files) == 1 + 3 * len(written)
@@ -154,3 +154,51 @@ def test_the_images_keep_the_input_s_format_and_a_re_export_in_the_other_leaves_
     assert sorted(p.name for p in (out / "depth").iterdir()) == ["frame_000000.png", "frame_000001.png"]
     with pytest.raises(ValueError, match="image suffix"):
         write_dataset(out, intrinsics, frames[:1], [], suffix=".tif")
+
+
+def test_jpeg_frames_given_as_stored_are_copied_and_the_others_encoded(tiny_sequence, tmp_path):
+    """The full-size image of a JPEG frame that the stream gives as stored is the input file, byte for byte (as
+    ns-process-data copies it), its downscaled copies encoded from it; a resized stream's frames, and a file with an
+    EXIF turn (OpenCV turns its pixels, nerfstudio would not), are encoded from the frame."""
+    import cv2
+    from PIL import Image
+
+    from dataparsers.detect import open_stream
+    from nerfvo_method.dataset_export import copyable_source, tracked_frames
+
+    stream = open_stream(tiny_sequence)
+    files = [r.image_path for r in stream.records]
+    assert [copyable_source(stream, p) for p in range(3)] == files[:3]
+    resized = stream.resized(32, 24)
+    assert copyable_source(resized, 0) is None
+    out = tmp_path / "dataset"
+    frames = [DatasetFrame(p, 0.1 * p, np.eye(4), stream.image(p), source=copyable_source(stream, p)) for p in (0, 1)]
+    frames.append(DatasetFrame(2, 0.2, np.eye(4), resized.image(2), source=copyable_source(resized, 2)))
+    write_dataset(out, [20.0, 20.0, 12.0, 8.0], frames, [], suffix=".jpg")
+    for p in (0, 1):
+        assert (out / f"images/frame_{p:06d}.jpg").read_bytes() == files[p].read_bytes()
+        small = cv2.imread(str(out / f"images_2/frame_{p:06d}.jpg"))
+        assert small.shape[:2] == (stream.intrinsics.height // 2, stream.intrinsics.width // 2)
+    encoded = cv2.imread(str(out / "images/frame_000002.jpg"))
+    assert encoded.shape[:2] == (24, 32)
+
+    turned = tmp_path / "turned"
+    turned.mkdir()
+    for name in ("cam.json", "traj.txt"):
+        (turned / name).write_bytes((tiny_sequence / name).read_bytes())
+    (turned / "results").mkdir()
+    for path in files:
+        exif = Image.Exif()
+        exif[0x0112] = 1 if path != files[0] else 3  # the first frame stored upside down, turned by its EXIF
+        Image.open(path).save(turned / "results" / path.name, exif=exif, quality=95)
+    turned_stream = open_stream(turned)
+    assert copyable_source(turned_stream, 0) is None
+    assert copyable_source(turned_stream, 1) == turned / "results" / files[1].name
+    run = tmp_path / "run"
+    run.mkdir()
+    from tracker.trajectory_io import write_tum
+
+    write_tum(run / "trajectory_tracking.txt", np.array([r.timestamp for r in turned_stream.records]),
+              np.tile(np.eye(4), (len(turned_stream), 1, 1)))
+    chosen = list(tracked_frames(run, turned_stream, "tracking", 1))
+    assert chosen[0].source is None and chosen[1].source == turned / "results" / files[1].name
