@@ -74,7 +74,8 @@ def run_process(root: Path, selection: dict, refine: int, work: Path, extra: tup
 def colmap_dataset(stream, registered: np.ndarray, poses: np.ndarray, out: Path) -> Path:
     """COLMAP's registered frames as a nerfstudio dataset, written as nerfvo-process writes its own (the same image
     format: both NeRFs are scored on the same images)."""
-    from nerfvo_method.dataset_export import DatasetFrame, image_suffix, write_dataset
+    from nerfvo_method.dataset_export import DatasetFrame, write_dataset
+    from nerfvo_method.dataset_images import image_suffix
 
     intr = stream.intrinsics
     frames = (DatasetFrame(i, stream.records[i].timestamp, poses[i], stream.image(i))

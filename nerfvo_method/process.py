@@ -134,7 +134,8 @@ def _track_only(args: ProcessArgs, console) -> _Outcome:
     """--refine 0: the front end alone (`frontend.standalone`), without nerfstudio. A finished tracking already in
     OUT/nerfvo is reused."""
     from dataparsers.stream import DataError
-    from nerfvo_method.dataset_export import FrameImageWriter, parse_frames
+    from nerfvo_method.dataset_export import parse_frames
+    from nerfvo_method.dataset_images import FrameImageWriter
     from nerfvo_method.frontend.standalone import MIN_KEYFRAMES, run_frontend
     from nerfvo_method.resume import unfinished_tracking
     from nerfvo_method.frontend.keyframe_files import read_keyframes

@@ -55,7 +55,7 @@ def test_images_written_during_tracking_make_the_same_dataset(tiny_sequence, tmp
     """`FrameImageWriter`'s image files, then `write_dataset` given them: the same transforms.json and the same files,
     byte for byte, as `write_dataset` writing every image itself."""
     from dataparsers.detect import open_stream
-    from nerfvo_method.dataset_export import FrameImageWriter, copyable_source
+    from nerfvo_method.dataset_images import FrameImageWriter, copyable_source
 
     stream = open_stream(tiny_sequence)
     intrinsics = [stream.intrinsics.fx, stream.intrinsics.fy, stream.intrinsics.cx, stream.intrinsics.cy]
@@ -83,7 +83,7 @@ def test_a_frame_that_cannot_be_read_is_left_to_the_end_s_writing(tiny_sequence,
 
     from dataparsers.detect import open_stream
     from dataparsers.stream import DataError
-    from nerfvo_method.dataset_export import FrameImageWriter
+    from nerfvo_method.dataset_images import FrameImageWriter
 
     root = shutil.copytree(tiny_sequence, tmp_path / "seq")
     stream = open_stream(root)
@@ -103,7 +103,7 @@ def test_the_writer_does_not_report_a_frame_the_tracker_skips(tiny_sequence, tmp
     import shutil
 
     from dataparsers.detect import open_stream
-    from nerfvo_method.dataset_export import FrameImageWriter
+    from nerfvo_method.dataset_images import FrameImageWriter
 
     root = shutil.copytree(tiny_sequence, tmp_path / "seq")
     stream = open_stream(root)
@@ -124,7 +124,7 @@ def test_the_images_keep_the_input_s_format_and_a_re_export_in_the_other_leaves_
 
     from dataparsers.detect import open_stream
     from dataparsers.stream import FrameRecord
-    from nerfvo_method.dataset_export import image_suffix
+    from nerfvo_method.dataset_images import image_suffix
 
     stream = open_stream(tiny_sequence)
     assert image_suffix(stream) == ".jpg"
@@ -164,7 +164,8 @@ def test_jpeg_frames_given_as_stored_are_copied_and_the_others_encoded(tiny_sequ
     from PIL import Image
 
     from dataparsers.detect import open_stream
-    from nerfvo_method.dataset_export import copyable_source, tracked_frames
+    from nerfvo_method.dataset_export import tracked_frames
+    from nerfvo_method.dataset_images import copyable_source
 
     stream = open_stream(tiny_sequence)
     files = [r.image_path for r in stream.records]
