@@ -42,6 +42,8 @@ WRITES_IN_FLIGHT = 8
 """Frames read and not yet written, at most, while the dataset is written."""
 DEPTH_FOLDERS = ("depth", *(f"depths_{f}" for f in DOWNSCALES))
 """The depth folders at the same factors (depths_F/: nerfstudio's name for the downscaled depth)."""
+
+
 @dataclass(frozen=True)
 class DatasetFrame:
     """One frame of the dataset: its stream position, time, camera-to-world (OpenCV axes), image, optional prior."""

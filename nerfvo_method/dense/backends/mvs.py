@@ -6,6 +6,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from dataparsers.stream import Intrinsics
 from nerfvo_method.dense.alignment import align, trim_outliers
 from nerfvo_method.dense.backend import PriorBackend, PriorInputs
 from nerfvo_method.dense.mvs import plane_sweep
@@ -46,13 +47,11 @@ def compute(keyframe: Keyframe, inputs: PriorInputs) -> DensePrior:
     h, w = keyframe.image.shape[:2]
     factor = stereo_factor(w, h, mvs.max_side)
     size = (w // factor, h // factor)
-    intrinsics, patch_uv = np.asarray(keyframe.intrinsics, np.float64)[:4], keyframe.patch_uv
-    if factor > 1:  # the intrinsics and patch pixels at that size (pixel centres at integers)
-        sx, sy = size[0] / w, size[1] / h
-        fx, fy, cx, cy = intrinsics
-        intrinsics = np.array([fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5])
-        patch_uv = (np.asarray(patch_uv, np.float64) + 0.5) * [sx, sy] - 0.5
-    K = np.array([[intrinsics[0], 0, intrinsics[2]], [0, intrinsics[1], intrinsics[3]], [0, 0, 1.0]])
+    camera, patch_uv = Intrinsics(w, h, *np.asarray(keyframe.intrinsics, np.float64)[:4]), keyframe.patch_uv
+    if factor > 1:  # the intrinsics and the patch pixels at that size (pixel centres at integers, as `resized`'s)
+        camera = camera.resized(*size)
+        patch_uv = (np.asarray(patch_uv, np.float64) + 0.5) * [size[0] / w, size[1] / h] - 0.5
+    intrinsics, K = camera.as_array(), camera.K()
     d = keyframe.patch_depth[trim_outliers(keyframe.patch_depth)]
     depth_range = (float(d.min()) / mvs.range_margin, float(d.max()) * mvs.range_margin)
     cam_from_world = np.linalg.inv(keyframe.world_from_cam)
