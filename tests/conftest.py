@@ -13,14 +13,30 @@ BIN = Path(sys.executable).parent
 
 
 def run_command(args: list[str], cwd: Path, timeout: float = 600, env_extra: dict | None = None):
-    """Runs one of the installed commands (ns-train, nerfvo-synth, ...) from the test's own environment."""
+    """Runs one of the installed commands (ns-train, nerfvo-synth, ...) from the test's own environment. A command
+    still running after `timeout` s gets SIGABRT, on which Python's faulthandler prints every thread's stack, and the
+    test fails with the end of its output."""
+    import signal
+
     env = dict(os.environ)
     env.setdefault("MPLBACKEND", "Agg")
+    env.setdefault("PYTHONFAULTHANDLER", "1")
     env.update(env_extra or {})
     exe = BIN / args[0]
-    return subprocess.run(
-        [str(exe), *args[1:]], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
-    )
+    process = subprocess.Popen([str(exe), *args[1:]], cwd=cwd, env=env, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        stdout, stderr = process.communicate(timeout=timeout)
+        return subprocess.CompletedProcess(args, process.returncode, stdout, stderr)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGABRT)  # the command and the processes it started
+    try:
+        stdout, stderr = process.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        stdout, stderr = process.communicate()
+    pytest.fail(f"{args[0]} still ran after {timeout} s; the end of its output:\n{stdout[-3000:]}\n"
+                f"{stderr[-8000:]}", pytrace=False)
 
 
 def sigterm_once_training(args: list[str], cwd: Path, timeout: float = 300) -> tuple[int, str]:

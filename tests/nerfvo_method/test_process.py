@@ -77,7 +77,9 @@ def test_stock_nerfacto_trains_on_the_dataset(processed, tmp_path):
     out, _ = processed
     result = run_command(["ns-train", "nerfacto", "--data", str(out), "--output-dir", str(tmp_path / "runs"),
                           "--max-num-iterations", "2", "--vis", "tensorboard", "--machine.device-type", "cpu",
-                          "--mixed-precision", "False", "--pipeline.datamanager.images-on-gpu", "False"],
+                          "--mixed-precision", "False", "--pipeline.datamanager.images-on-gpu", "False",
+                          # An eighth of the default 4096 rays: about half the time on a CPU.
+                          "--pipeline.datamanager.train-num-rays-per-batch", "512"],
                          cwd=tmp_path, env_extra={"TORCH_HOME": str(torch_home)})
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     (config,) = (tmp_path / "runs").rglob("config.yml")
