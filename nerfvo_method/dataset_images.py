@@ -1,6 +1,6 @@
-"""The dataset's image files: their names and format (the input's: JPEG files copied or encoded as JPEG, else PNG),
-each frame at full size and downscaled as ns-process-data writes them, and the thread that writes them while the
-frames are tracked (`FrameImageWriter`)."""
+"""The dataset's image files: their names and format (JPEG for JPEG files, copied or encoded, and for videos; PNG
+for PNG files), each frame at full size and downscaled as ns-process-data writes them, and the thread that writes
+them while the frames are tracked (`FrameImageWriter`)."""
 
 from __future__ import annotations
 
@@ -21,7 +21,8 @@ IMAGE_FOLDERS = ("images", *(f"images_{f}" for f in DOWNSCALES))
 FRAME_FILES = "frame_[0-9][0-9][0-9][0-9][0-9][0-9].*"
 """The glob of the frame files `frame_file_name` names (frame_NNNNNN.png or .jpg, NNNNNN the stream position)."""
 IMAGE_SUFFIXES = (".png", ".jpg")
-"""The suffixes of the dataset's image files: PNG (lossless; depths always), or JPEG for frames read from JPEG files."""
+"""The suffixes of the dataset's image files: PNG (lossless; depths always), or JPEG for frames read from JPEG files
+or a video."""
 JPEG_QUALITY = 95
 """The quality of the dataset's JPEG images (OpenCV's default)."""
 
@@ -32,11 +33,11 @@ def frame_file_name(position: int, suffix: str = ".png") -> str:
 
 
 def image_suffix(stream) -> str:
-    """".jpg" where every frame of `stream` is read from a JPEG file (its images are written as JPEG, as
-    ns-process-data keeps the input's format: as PNG, 1920x1440 frames took five times the JPEG's space, and a
-    320x240 frame seven times as long to write), else ".png" (PNG files, videos: lossless, as ns-process-data
-    extracts a video's frames)."""
-    jpeg = all(r.video_index is None and r.image_path.suffix.lower() in (".jpg", ".jpeg") for r in stream.records)
+    """".jpg" where every frame of `stream` is read from a JPEG file (as ns-process-data keeps the input's format: as
+    PNG, 1920x1440 frames took five times the JPEG's space, and a 320x240 frame seven times as long to write) or from
+    a video (already lossy: a 1920x1440 frame took 100 ms to write as PNG at three sizes, 11 ms as JPEG, and 3.0
+    against 0.52 MB), else ".png" (PNG files: lossless)."""
+    jpeg = all(r.video_index is not None or r.image_path.suffix.lower() in (".jpg", ".jpeg") for r in stream.records)
     return ".jpg" if jpeg else ".png"
 
 

@@ -118,8 +118,8 @@ def test_the_writer_does_not_report_a_frame_the_tracker_skips(tiny_sequence, tmp
 
 
 def test_the_images_keep_the_input_s_format_and_a_re_export_in_the_other_leaves_no_stale_image(tiny_sequence, tmp_path):
-    """Frames read from JPEG files are written as JPEG (as ns-process-data keeps them), close to the frames as read;
-    PNG files and videos as PNG; depths always as 16-bit PNG. Exported again as PNG, no JPEG image is left."""
+    """Frames read from JPEG files or a video are written as JPEG (as ns-process-data keeps JPEG files), close to the
+    frames as read; PNG files as PNG; depths always as 16-bit PNG. Exported again as PNG, no JPEG image is left."""
     import cv2
 
     from dataparsers.detect import open_stream
@@ -130,9 +130,10 @@ def test_the_images_keep_the_input_s_format_and_a_re_export_in_the_other_leaves_
     assert image_suffix(stream) == ".jpg"
     png_records = [FrameRecord(0.0, tmp_path / "a.png"), FrameRecord(1.0, tmp_path / "b.JPG")]
     video_records = [FrameRecord(float(i), tmp_path / "clip.mp4", video_index=i) for i in range(2)]
-    for records in (png_records, video_records):
-        assert image_suffix(SimpleNamespace(records=records)) == ".png"
+    assert image_suffix(SimpleNamespace(records=png_records)) == ".png"
+    assert image_suffix(SimpleNamespace(records=video_records)) == ".jpg"
     assert image_suffix(SimpleNamespace(records=[FrameRecord(0.0, tmp_path / "a.JPEG")])) == ".jpg"
+    assert image_suffix(SimpleNamespace(records=[FrameRecord(0.0, tmp_path / "a.png"), *video_records])) == ".png"
 
     out = tmp_path / "dataset"
     intrinsics = [stream.intrinsics.fx, stream.intrinsics.fy, stream.intrinsics.cx, stream.intrinsics.cy]
