@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import os
 import threading
 import zipfile
 from pathlib import Path
@@ -94,23 +95,30 @@ def has_keyframes(run_dir: Path) -> bool:
 
 
 def read_keyframes(run_dir: Path) -> list[Keyframe]:
-    """The keyframes of a run, in slot order, at the poses of its keyframe table."""
+    """The keyframes of a run, in slot order, at the poses of its keyframe table. The files are read on a few
+    threads (OpenCV's decoding and zlib's inflation release the interpreter lock): 26 keyframes of 1920x1440 took
+    5.3 s one after another at the end of a run."""
+    from concurrent.futures import ThreadPoolExecutor
+
     run_dir = Path(run_dir)
     frames, _, poses = read_pose_table(run_dir / "keyframes.txt")
-    keyframes = []
-    for k, pose in zip(frames, poses):
-        stem = run_dir / "keyframes" / f"{k:06d}"
-        image = cv2.imread(str(stem.with_suffix(".png")), cv2.IMREAD_COLOR)
-        if image is None:
-            raise ValueError(f"{stem.with_suffix('.png')}: missing or unreadable keyframe image")
-        try:
-            data = np.load(stem.with_suffix(".npz"))
-        except (OSError, ValueError) as err:
-            raise ValueError(f"{stem.with_suffix('.npz')}: {err}") from None
-        prior = None
-        if "depth" in data:
-            prior = DensePrior(data["depth"].astype(np.float32), data["depth_confidence"],
-                               data["normal"].astype(np.float32), data["normal_confidence"])
-        keyframes.append(Keyframe(int(k), float(data["timestamp"]), cv2.cvtColor(image, cv2.COLOR_BGR2RGB),
-                                  data["intrinsics"], pose, data["patch_uv"], data["patch_depth"], prior))
-    return keyframes
+    with ThreadPoolExecutor(max_workers=min(4, os.cpu_count() or 1)) as pool:
+        return list(pool.map(lambda k, pose: read_keyframe(run_dir, int(k), pose), frames, poses))
+
+
+def read_keyframe(run_dir: Path, k: int, world_from_cam: np.ndarray) -> Keyframe:
+    """The keyframe of stream position `k` from its files in `run_dir`/keyframes, at the pose `world_from_cam`."""
+    stem = Path(run_dir) / "keyframes" / f"{k:06d}"
+    image = cv2.imread(str(stem.with_suffix(".png")), cv2.IMREAD_COLOR)
+    if image is None:
+        raise ValueError(f"{stem.with_suffix('.png')}: missing or unreadable keyframe image")
+    try:
+        data = np.load(stem.with_suffix(".npz"))
+    except (OSError, ValueError) as err:
+        raise ValueError(f"{stem.with_suffix('.npz')}: {err}") from None
+    prior = None
+    if "depth" in data:
+        prior = DensePrior(data["depth"].astype(np.float32), data["depth_confidence"],
+                           data["normal"].astype(np.float32), data["normal_confidence"])
+    return Keyframe(k, float(data["timestamp"]), cv2.cvtColor(image, cv2.COLOR_BGR2RGB), data["intrinsics"],
+                    world_from_cam, data["patch_uv"], data["patch_depth"], prior)

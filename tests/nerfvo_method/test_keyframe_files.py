@@ -44,3 +44,27 @@ def test_keyframes_read_back_as_written(tmp_path):
         assert np.allclose(read.prior.normal, wrote.prior.normal, atol=1e-3)
         assert np.array_equal(read.prior.depth_confidence, wrote.prior.depth_confidence)
         assert np.array_equal(read.prior.normal_confidence, wrote.prior.normal_confidence)
+
+
+def test_many_keyframes_read_back_in_slot_order_and_a_missing_file_is_named(tmp_path):
+    """The files are read on several threads: the keyframes still come back in the table's slot order (not the
+    stream's), and the first missing or broken file in that order is the one the error names."""
+    import pytest
+
+    rng = np.random.default_rng(1)
+    keyframes = [_keyframe(k, rng, k % 2 == 0) for k in (9, 2, 14, 5, 11, 0, 7)]
+    writer = KeyframeWriter(tmp_path)
+    for keyframe in keyframes:
+        writer.write(keyframe)
+    writer.write_poses(np.array([k.frame_index for k in keyframes]), np.array([k.timestamp for k in keyframes]),
+                       np.stack([k.world_from_cam for k in keyframes]))
+    read = read_keyframes(tmp_path)
+    assert [k.frame_index for k in read] == [9, 2, 14, 5, 11, 0, 7]
+    assert all(np.array_equal(r.image, w.image) for r, w in zip(read, keyframes))
+    (tmp_path / "keyframes" / "000011.png").unlink()
+    (tmp_path / "keyframes" / "000007.npz").write_bytes(b"not an archive")
+    with pytest.raises(ValueError, match="000011.png: missing or unreadable keyframe image"):
+        read_keyframes(tmp_path)
+    (tmp_path / "keyframes" / "000005.npz").write_bytes(b"not an archive")
+    with pytest.raises(ValueError, match="000005.npz"):
+        read_keyframes(tmp_path)
