@@ -1,9 +1,11 @@
-"""Video files through PyAV (FFmpeg): each frame's presentation time, so that a variable frame rate is right, and
-frames decoded in order with a seek only where a frame out of order is asked for."""
+"""Video files through PyAV (FFmpeg): each frame's presentation time, so that a variable frame rate is right, frames
+decoded in order with a seek only where a frame out of order is asked for, and turned upright where the file says
+it is shown turned (a phone's portrait video), as FFmpeg and players show it."""
 
 from __future__ import annotations
 
 import functools
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Optional
@@ -12,15 +14,42 @@ import numpy as np
 
 from dataparsers.errors import DataError
 
+LOGGER = logging.getLogger(__name__)
+
 
 @dataclass(frozen=True)
 class VideoIndex:
-    """A video's frames in presentation order: pts (N,) in the stream's time base, seconds (N,), and the size."""
+    """A video's frames in presentation order: pts (N,) in the stream's time base, seconds (N,), and the size of the
+    frames as shown (upright)."""
 
     pts: np.ndarray
     seconds: np.ndarray
     width: int
     height: int
+    turn: int = 0
+    """Degrees (0, 90, 180, 270) each decoded frame is turned counter-clockwise to be shown upright: the rotation of
+    the file's display matrix."""
+
+
+def display_turn(rotation: float, path: Path) -> int:
+    """The display matrix's counter-clockwise `rotation` (degrees, PyAV's `VideoFrame.rotation`) as 0, 90, 180 or
+    270; 0, with a warning, for an angle that is not a multiple of 90 degrees (the frames are then read as stored)."""
+    turn = round(rotation / 90.0)
+    if abs(rotation - 90.0 * turn) > 1.0:
+        LOGGER.warning("%s: the video says it is shown turned by %.1f degrees, not a multiple of 90: its frames are "
+                       "read as stored", path, rotation)
+        return 0
+    return int(turn % 4) * 90
+
+
+def upright(image: np.ndarray, turn: int) -> np.ndarray:
+    """(H, W, 3) a decoded frame -> the frame turned `turn` degrees counter-clockwise (0, 90, 180 or 270)."""
+    if turn == 0:
+        return image
+    import cv2
+
+    code = {90: cv2.ROTATE_90_COUNTERCLOCKWISE, 180: cv2.ROTATE_180, 270: cv2.ROTATE_90_CLOCKWISE}[turn]
+    return cv2.rotate(image, code)
 
 
 def _open(path: Path):
@@ -64,19 +93,38 @@ def _index_video(path_text: str, mtime_ns: int, size: int) -> VideoIndex:  # noq
         width, height = stream.codec_context.width, stream.codec_context.height
         time_base = float(stream.time_base) if stream.time_base else None
         rate = float(stream.average_rate) if stream.average_rate else None
+        turn = _first_frame_turn(container, stream, path)
     finally:
         container.close()
+    if turn in (90, 270):
+        width, height = height, width
+    if turn:
+        LOGGER.info("%s: shown turned by %d degrees; its frames are read upright (%dx%d), as players show them",
+                    path, turn, width, height)
     if not stamps:
         raise DataError(f"{path}: the video has no frames")
     if any(s is None for s in stamps) or time_base is None:
         if rate is None:
             raise DataError(f"{path}: the video's frames carry no times and it states no frame rate")
         pts = np.arange(len(stamps), dtype=np.int64)
-        return VideoIndex(pts, pts / rate, width, height)
+        return VideoIndex(pts, pts / rate, width, height, turn)
     pts = np.sort(np.array(stamps, dtype=np.int64))
     if np.any(np.diff(pts) <= 0):
         raise DataError(f"{path}: two frames share a presentation time (pts {pts[np.argmax(np.diff(pts) <= 0)]})")
-    return VideoIndex(pts, pts * time_base, width, height)
+    return VideoIndex(pts, pts * time_base, width, height, turn)
+
+
+def _first_frame_turn(container, stream, path: Path) -> int:
+    """The display turn (`display_turn`) of the video's first decoded frame, 0 where none decodes here (the reads
+    then say what is wrong)."""
+    import av
+
+    try:
+        container.seek(0, stream=stream)
+        frame = next(container.decode(stream), None)
+    except av.FFmpegError:
+        return 0
+    return 0 if frame is None else display_turn(float(getattr(frame, "rotation", 0) or 0.0), path)  # (PyAV >= 13)
 
 
 class SequentialVideo:
@@ -91,7 +139,7 @@ class SequentialVideo:
         self.next_index = 0
 
     def read(self, i: int) -> np.ndarray:
-        """Frame i (presentation order) as (H, W, 3) uint8 RGB."""
+        """Frame i (presentation order) as (H, W, 3) uint8 RGB, upright (`VideoIndex.turn`)."""
         import av
 
         if not 0 <= i < len(self.index.pts):
@@ -105,7 +153,7 @@ class SequentialVideo:
                 if pts < target:
                     continue  # decoding on from the keyframe before the one asked for
                 self.next_index = i + 1
-                return frame.to_ndarray(format="rgb24")
+                return upright(frame.to_ndarray(format="rgb24"), self.index.turn)
         except av.FFmpegError as err:
             self._frames = None
             raise DataError(f"{self.path}: cannot decode frame {i} of the video ({err})") from None

@@ -68,3 +68,58 @@ def test_a_damaged_video_is_named(vfr_video, tmp_path):
     empty.write_bytes(b"")
     with pytest.raises(DataError, match="empty.mp4: cannot open the video"):
         index_video(empty)
+
+
+def _turned_video(path, rotation: float):
+    """A 64x48 MPEG-4 video of 4 frames whose display matrix turns it `rotation` degrees counter-clockwise; each
+    frame is dark with a bright block at its stored top-left corner."""
+    import av
+
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("mpeg4", rate=10)
+        stream.width, stream.height, stream.pix_fmt = 64, 48, "yuv420p"
+        stream.set_display_rotation(rotation)
+        image = np.full((48, 64, 3), 20, np.uint8)
+        image[:16, :16] = 230
+        for _ in range(4):
+            for packet in stream.encode(av.VideoFrame.from_ndarray(image, format="rgb24")):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    return image
+
+
+@pytest.mark.parametrize("rotation, size, corner", [(-90, (48, 64), (0, 1)), (90, (48, 64), (1, 0)),
+                                                    (180, (64, 48), (1, 1))])
+def test_a_turned_video_is_read_upright_as_players_show_it(tmp_path, rotation, size, corner):
+    """A phone's portrait video is stored landscape with a display turn (-90 degrees: shown turned clockwise). Its
+    frames are read turned as FFmpeg and players show them; the calibration is the upright frames'. corner: (row,
+    column) half of the upright frame, 0 top / left, 1 bottom / right, that holds the stored top-left block."""
+    import cv2
+
+    path = tmp_path / "portrait.mp4"
+    stored = _turned_video(path, rotation)
+    w, h = size
+    (tmp_path / "calib.txt").write_text(f"50 50 {(w - 1) / 2} {(h - 1) / 2}\n")
+    stream = open_stream(path)
+    assert (stream.intrinsics.width, stream.intrinsics.height) == (w, h)
+    code = {-90: cv2.ROTATE_90_CLOCKWISE, 90: cv2.ROTATE_90_COUNTERCLOCKWISE, 180: cv2.ROTATE_180}[rotation]
+    expected = cv2.rotate(stored, code)
+    for i in range(len(stream)):
+        image = stream.image(i)
+        assert image.shape == (h, w, 3)
+        assert np.abs(image.astype(float) - expected).mean() < 6
+    grey = image[..., 0].astype(float)
+    quarters = [[grey[r * h // 2:(r + 1) * h // 2, c * w // 2:(c + 1) * w // 2].mean() for c in (0, 1)] for r in (0, 1)]
+    assert int(np.argmax(quarters)) == corner[0] * 2 + corner[1]
+
+
+def test_a_turn_that_is_not_a_right_angle_is_read_as_stored_and_said(tmp_path, caplog):
+    path = tmp_path / "tilted.mp4"
+    stored = _turned_video(path, 30)
+    (tmp_path / "calib.txt").write_text("50 50 31.5 23.5\n")
+    with caplog.at_level("WARNING"):
+        stream = open_stream(path)
+        image = stream.image(0)
+    assert image.shape == stored.shape and np.abs(image.astype(float) - stored).mean() < 6
+    assert "not a multiple of 90" in caplog.text and "tilted.mp4" in caplog.text
