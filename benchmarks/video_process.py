@@ -30,8 +30,6 @@ def write_video(stream, size: tuple[int, int], path: Path, rate: int = 15) -> Pa
     import av
     import cv2
 
-    native = stream.intrinsics
-    sx, sy = size[0] / native.width, size[1] / native.height
     with av.open(str(path), "w") as video:
         out = video.add_stream("h264", rate=rate)
         out.width, out.height, out.pix_fmt = size[0], size[1], "yuv420p"
@@ -41,8 +39,8 @@ def write_video(stream, size: tuple[int, int], path: Path, rate: int = 15) -> Pa
                 video.mux(packet)
         for packet in out.encode():
             video.mux(packet)
-    (path.parent / "calib.txt").write_text(f"{native.fx * sx} {native.fy * sy} {(native.cx + 0.5) * sx - 0.5} "
-                                           f"{(native.cy + 0.5) * sy - 0.5}\n")
+    camera = stream.intrinsics.resized(*size)
+    (path.parent / "calib.txt").write_text(f"{camera.fx} {camera.fy} {camera.cx} {camera.cy}\n")
     return path
 
 
