@@ -1,7 +1,8 @@
 """nerfvo-process on a phone-sized video: the 7-Scenes frames of ../shared/data, every second one, upscaled to
 1920x1440 and encoded as H.264 (PyAV) with a calib.txt in its folder, so that the command reads what a user's video
-gives (large frames, decoded one at a time) on real footage with ground truth. Prints the wall time, the frames and
-keyframes written, the size of the dataset's image folders, and the ATE and rotation error of the written poses.
+gives (large frames, decoded one at a time) on real footage with ground truth. Prints the wall time, the peak
+resident memory (the command's processes together, and the largest of them), the frames and keyframes written, the
+size of the dataset's image folders, and the ATE and rotation error of the written poses.
 
     .venv/bin/python benchmarks/video_process.py [--frames 200] [--size 1920 1440] [--runs 1]
 """
@@ -19,6 +20,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from benchmarks.process_benchmark import run_process, score  # noqa: E402
+from benchmarks.tree_memory import ChildMemory  # noqa: E402
 from dataparsers.detect import open_stream  # noqa: E402
 
 KITCHEN = REPO.parent / "shared" / "data" / "7scenes-redkitchen-0000-0399"
@@ -58,20 +60,21 @@ def main() -> None:
         raise SystemExit(f"{KITCHEN} is absent (the shared data is not beside this checkout)")
     stream = open_stream(KITCHEN, stride=2, end=2 * args.frames)
     gt = stream.gt_poses()
-    print("| video | frames | run | nerfvo-process s | written | keyframes | images/ images_2/ images_4/ (MB) "
-          "| ATE (cm), rotation (deg) |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| video | frames | run | nerfvo-process s | peak MiB, all / largest process | written | keyframes "
+          "| images/ images_2/ images_4/ (MB) | ATE (cm), rotation (deg) |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     with tempfile.TemporaryDirectory() as work:
         work = Path(work)
         (work / "video").mkdir()
         video = write_video(stream, tuple(args.size), work / "video" / "kitchen.mp4")
         for run in range(args.runs):
-            seconds, registered, poses = run_process(video, {}, 0, work)
+            with ChildMemory() as memory:
+                seconds, registered, poses = run_process(video, {}, 0, work)
             out = work / "nerfvo-dataset"
             keyframes = len(list((out / "nerfvo" / "keyframes").glob("*.npz")))
             sizes = " / ".join(f"{folder_mb(out / f):.0f}" for f in ("images", "images_2", "images_4"))
             print(f"| {args.size[0]}x{args.size[1]} H.264 | {len(stream)} | {run + 1} | {seconds:.1f} "
-                  f"| {registered.sum()}/{len(registered)} | {keyframes} | {sizes} "
+                  f"| {memory.peak_mib:.0f} / {memory.peak_largest_mib:.0f} | {registered.sum()}/{len(registered)} | {keyframes} | {sizes} "
                   f"| {score(gt, registered, np.asarray(poses))} |", flush=True)
 
 

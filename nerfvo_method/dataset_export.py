@@ -31,8 +31,8 @@ import tyro
 from nerfvo_method.conventions import opencv_to_nerfstudio
 from nerfvo_method.dataset_images import (DOWNSCALES, FRAME_FILES, IMAGE_FOLDERS, IMAGE_SUFFIXES, copyable_source,
                                          frame_file_name, image_suffix, write_frame_images)
-from nerfvo_method.manhattan import ManhattanFrame, Orientation, scene_planes
-from nerfvo_method.frontend.keyframe_files import read_keyframes, read_pose_table
+from nerfvo_method.manhattan import ManhattanFrame, Orientation, PlaneEvidence
+from nerfvo_method.frontend.keyframe_files import iter_keyframes, read_pose_table
 from tracker.trajectory_io import read_lost_timestamps, read_tum
 
 LOGGER = logging.getLogger("nerfvo")
@@ -91,27 +91,65 @@ def patch_points(keyframe) -> tuple[np.ndarray, np.ndarray]:
     return world, keyframe.image[px[:, 1], px[:, 0]]
 
 
-def run_keyframes(run_dir: Path) -> list:
-    """The run's keyframes; SystemExit naming the folder where it has none."""
+@dataclass
+class KeyframeDigest:
+    """What a dataset needs of a run's keyframes beside their frames, gathered in one pass over them (`of`), so that
+    they are read one at a time and never all held: the intrinsics, the evidence of the scene's planes, the patches'
+    coloured cloud, and whether every keyframe has a dense prior."""
+
+    intrinsics: np.ndarray
+    """(4,) fx fy cx cy of the keyframes' images."""
+    planes: PlaneEvidence
+    points: list[np.ndarray]
+    """Each keyframe's (P, 3) patch points in the world."""
+    colours: list[np.ndarray]
+    """Their (P, 3) uint8 RGB colours."""
+    with_depth: bool
+    """Every keyframe has a dense prior (the dataset then has depth_file_path per frame)."""
+    count: int
+
+    @classmethod
+    def of(cls, keyframes: Iterable) -> Optional["KeyframeDigest"]:
+        """The digest of `keyframes` (consumed once); None where there are none."""
+        digest = None
+        for keyframe in keyframes:
+            if digest is None:
+                digest = cls(np.asarray(keyframe.intrinsics, np.float64), PlaneEvidence(), [], [], True, 0)
+            digest.planes.add(keyframe)
+            points, colours = patch_points(keyframe)
+            digest.points.append(points)
+            digest.colours.append(colours)
+            digest.with_depth &= keyframe.prior is not None
+            digest.count += 1
+        return digest
+
+    def cloud(self) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 3) the patches' world points and (N, 3) their colours."""
+        return np.concatenate(self.points), np.concatenate(self.colours)
+
+
+def run_digest(run_dir: Path) -> KeyframeDigest:
+    """The digest of the run's keyframes; SystemExit naming the folder where it has none."""
     try:
-        keyframes = read_keyframes(run_dir)
+        digest = KeyframeDigest.of(iter_keyframes(run_dir))
     except (OSError, ValueError) as err:
         raise SystemExit(f"nerfvo-export-dataset: {run_dir}: no keyframes to export ({err})") from None
-    if not keyframes:
+    if digest is None:
         raise SystemExit(f"nerfvo-export-dataset: {run_dir / 'keyframes.txt'}: no keyframes")
-    return keyframes
+    return digest
 
 
-def keyframe_frames(run_dir: Path, keyframes: list, poses: str) -> list[DatasetFrame]:
-    """The keyframes at their tracked or refined poses, with their dense priors where every keyframe has one."""
-    world_from_cam = {k.frame_index: k.world_from_cam for k in keyframes}
-    refined = Path(run_dir) / "keyframes_refined.txt"
-    if poses == "refined" and refined.is_file():
-        frames, _, refined_poses = read_pose_table(refined)
-        world_from_cam.update({int(k): pose for k, pose in zip(frames, refined_poses)})
-    with_depth = all(k.prior is not None for k in keyframes)
-    return [DatasetFrame(k.frame_index, k.timestamp, world_from_cam[k.frame_index], k.image,
-                         k.prior.depth if with_depth else None) for k in keyframes]
+def keyframe_frames(run_dir: Path, keyframes: Iterable, poses: str, with_depth: bool) -> Iterator[DatasetFrame]:
+    """The keyframes at their tracked or refined poses, with their dense priors where `with_depth` (every keyframe
+    has one), one at a time."""
+    refined_path = Path(run_dir) / "keyframes_refined.txt"
+    refined = {}
+    if poses == "refined" and refined_path.is_file():
+        frames, _, refined_poses = read_pose_table(refined_path)
+        refined = {int(k): pose for k, pose in zip(frames, refined_poses)}
+    for k in keyframes:
+        yield DatasetFrame(k.frame_index, k.timestamp, refined.get(k.frame_index, k.world_from_cam), k.image,
+                           k.prior.depth if with_depth else None)
 
 
 def tracked_frames(run_dir: Path, stream, poses: str, every: int, images_written: Mapping[int, tuple[int, int]] = {}
@@ -155,11 +193,12 @@ def _write_frame(out: Path, frame: DatasetFrame, suffix: str, size: Optional[tup
     return entry
 
 
-def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[DatasetFrame], keyframes: list,
-                  turn: Optional[ManhattanFrame] = None, images_written: Mapping[int, tuple[int, int]] = {},
-                  suffix: str = ".png") -> Path:
+def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[DatasetFrame],
+                  cloud: Optional[Sequence[np.ndarray]] = None, turn: Optional[ManhattanFrame] = None,
+                  images_written: Mapping[int, tuple[int, int]] = {}, suffix: str = ".png") -> Path:
     """Writes `frames` (images as `suffix`, depth where each has it, poses), PINHOLE intrinsics (fx, fy, cx, cy, OpenCV
-    pixel centres) and the keyframes' patches (none: no point cloud) as a nerfstudio dataset in `out`, its world turned
+    pixel centres) and the keyframes' patch `cloud` ((N, 3) points, (N, 3) uint8 colours; None or empty: no point
+    cloud) as a nerfstudio dataset in `out`, its world turned
     by `turn` (None: the frames' world); `images_written`: the (width, height) of the frames without an image, whose
     image files are in `out` already. Returns the path of transforms.json."""
     out = Path(out)
@@ -182,10 +221,10 @@ def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[Datas
         written.extend(job.result() for job in pending)
     if not written:
         raise SystemExit(f"nerfvo-export-dataset: no frames to write to {out} (every frame lost?)")
-    if keyframes:
-        points, colours = zip(*(patch_points(k) for k in keyframes))
-        write_point_cloud(out / "sparse_pc.ply", np.concatenate(points) @ dataset_from_world[:3, :3].T,
-                          np.concatenate(colours))
+    with_cloud = cloud is not None and len(cloud) > 0
+    if with_cloud:
+        points, colours = cloud
+        write_point_cloud(out / "sparse_pc.ply", np.asarray(points) @ dataset_from_world[:3, :3].T, colours)
     size = written[-1]["size"]
     for entry in written:
         del entry["size"]
@@ -201,11 +240,11 @@ def write_dataset(out: Path, intrinsics: Sequence[float], frames: Iterable[Datas
     if turn is not None:  # nerfstudio's own orientation (the cameras' mean up to +z) would tilt the level floor
         transforms["orientation_override"] = "none"
         transforms["orientation"] = turn.describe()
-    if keyframes:
+    if with_cloud:
         transforms["ply_file_path"] = "sparse_pc.ply"
     path = out / "transforms.json"
     path.write_text(json.dumps(transforms, indent=2) + "\n")
-    _remove_stale_frames(out, written, with_cloud=bool(keyframes))
+    _remove_stale_frames(out, written, with_cloud=with_cloud)
     return path
 
 
@@ -245,28 +284,27 @@ def _remove_stale_frames(out: Path, written: list[dict], with_cloud: bool) -> No
 
 
 def export_dataset(run_dir: Path, out: Path, poses: str = "refined", frames: str = "keyframes",
-                   stream=None, orientation: Orientation = "planes", keyframes: Optional[list] = None,
+                   stream=None, orientation: Orientation = "planes", digest: Optional[KeyframeDigest] = None,
                    images_written: Mapping[int, tuple[int, int]] = {}) -> Path:
     """Writes the dataset of the run in `run_dir` to `out`: its keyframes, or its tracked frames read from `stream`
     (the run's frame stream, opened from its config.yml where not given), in the world `orientation` names.
-    `keyframes`: the run's keyframes where the caller has read them already; `images_written`: the (width, height) of
-    the tracked frames whose image files are in `out` already (`FrameImageWriter`). The images are JPEG where the
-    stream's frames are JPEG files (`image_suffix`; PNG for keyframes exported without the stream). Returns
-    transforms.json's path."""
+    `digest`: the run's keyframes' digest where the caller has made it already; `images_written`: the (width, height)
+    of the tracked frames whose image files are in `out` already (`FrameImageWriter`). The images are JPEG where the
+    stream's frames are JPEG files (`image_suffix`; PNG for keyframes exported without the stream). The keyframes
+    are read one at a time (twice for 'keyframes': the digest, then the frames). Returns transforms.json's path."""
     run_dir = Path(run_dir)
     every = parse_frames(frames)
-    keyframes = keyframes if keyframes else run_keyframes(run_dir)
+    digest = digest if digest is not None else run_digest(run_dir)
     if every is None:
-        chosen: Iterable[DatasetFrame] = keyframe_frames(run_dir, keyframes, poses)
+        chosen: Iterable[DatasetFrame] = keyframe_frames(run_dir, iter_keyframes(run_dir), poses, digest.with_depth)
         if stream is not None:  # (a keyframe's image is its stream frame)
-            chosen = [replace(f, source=copyable_source(stream, f.position)) for f in chosen]
+            chosen = (replace(f, source=copyable_source(stream, f.position)) for f in chosen)
     else:
         stream = stream if stream is not None else _stream_of(run_dir)
         chosen = tracked_frames(run_dir, stream, poses, every, images_written)
-    turn = scene_planes(keyframes) if orientation == "planes" else None
+    turn = digest.planes.frame() if orientation == "planes" else None
     suffix = image_suffix(stream) if stream is not None else ".png"
-    return write_dataset(out, np.asarray(keyframes[0].intrinsics, np.float64), chosen, keyframes, turn,
-                         images_written, suffix)
+    return write_dataset(out, digest.intrinsics, chosen, digest.cloud(), turn, images_written, suffix)
 
 
 def _stream_of(run_dir: Path):

@@ -15,7 +15,7 @@ camera's, and nerfstudio's own orientation (the cameras' mean up to +z) leans by
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal, Optional, Sequence
+from typing import Iterable, Literal, Optional, Sequence
 
 import numpy as np
 
@@ -117,29 +117,60 @@ def _refined(rotation: np.ndarray, normals: np.ndarray, mean_up: np.ndarray, nea
     return rotation
 
 
-def scene_planes(keyframes: Sequence) -> ManhattanFrame:
+def scene_planes(keyframes: Iterable) -> ManhattanFrame:
     """The Manhattan frame of keyframes (`tracker.keyframe.Keyframe`, at their poses): from their dense priors'
     normals, else from their patches' cloud."""
-    normals = keyframe_normals(keyframes)
-    if normals is None:
-        points = np.concatenate([k.patch_points()[0] for k in keyframes])
-        normals = cloud_normals(points) if len(points) >= MIN_CLOUD_POINTS else np.zeros((0, 3))
-    return manhattan_frame(normals, cameras_up(np.stack([k.world_from_cam for k in keyframes])))
+    evidence = PlaneEvidence()
+    for keyframe in keyframes:
+        evidence.add(keyframe)
+    return evidence.frame()
+
+
+class PlaneEvidence:
+    """What `scene_planes` reads of keyframes, gathered one keyframe at a time (so that a long run's keyframes need
+    not all be held): the normals of their priors (at most `per_keyframe` confident pixels each, drawn with `seed`),
+    their patches' points and their poses."""
+
+    def __init__(self, per_keyframe: int = 4000, seed: int = 0):
+        self.per_keyframe = per_keyframe
+        self._rng = np.random.default_rng(seed)
+        self._normals: Optional[list[np.ndarray]] = []
+        """None once a keyframe without a prior came: the patches' cloud decides then."""
+        self._points: list[np.ndarray] = []
+        self._poses: list[np.ndarray] = []
+
+    def add(self, keyframe) -> None:
+        self._poses.append(np.asarray(keyframe.world_from_cam, np.float64))
+        self._points.append(keyframe.patch_points()[0])
+        if keyframe.prior is None:
+            self._normals = None
+        elif self._normals is not None:
+            normal = keyframe.prior.normal[keyframe.prior.normal_confidence]
+            if len(normal) > self.per_keyframe:
+                normal = normal[self._rng.choice(len(normal), self.per_keyframe, replace=False)]
+            self._normals.append(normal.astype(np.float64) @ self._poses[-1][:3, :3].T)
+
+    def normals(self) -> Optional[np.ndarray]:
+        """(N, 3) the world normals drawn from the priors; None where a keyframe had none (or none was added)."""
+        return np.concatenate(self._normals) if self._normals else None
+
+    def frame(self) -> ManhattanFrame:
+        if not self._poses:
+            raise ValueError("no keyframes to find the scene's planes in")
+        normals = self.normals()
+        if normals is None:
+            points = np.concatenate(self._points)
+            normals = cloud_normals(points) if len(points) >= MIN_CLOUD_POINTS else np.zeros((0, 3))
+        return manhattan_frame(normals, cameras_up(np.stack(self._poses)))
 
 
 def keyframe_normals(keyframes: Sequence, per_keyframe: int = 4000, seed: int = 0) -> Optional[np.ndarray]:
     """(N, 3) world normals of the keyframes' dense priors (confident pixels, at most `per_keyframe` each, drawn with
     `seed`); None where a keyframe has no prior."""
-    if not keyframes or any(k.prior is None for k in keyframes):
-        return None
-    rng = np.random.default_rng(seed)
-    out = []
-    for k in keyframes:
-        normal = k.prior.normal[k.prior.normal_confidence]
-        if len(normal) > per_keyframe:
-            normal = normal[rng.choice(len(normal), per_keyframe, replace=False)]
-        out.append(normal.astype(np.float64) @ np.asarray(k.world_from_cam, np.float64)[:3, :3].T)
-    return np.concatenate(out) if out else None
+    evidence = PlaneEvidence(per_keyframe, seed)
+    for keyframe in keyframes:
+        evidence.add(keyframe)
+    return evidence.normals()
 
 
 def cloud_normals(points: np.ndarray, neighbours: int = 20) -> np.ndarray:

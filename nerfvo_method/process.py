@@ -30,6 +30,7 @@ from nerfvo_method.dense.stage import DenseStageConfig
 
 if TYPE_CHECKING:
     from dataparsers.stream import FrameStream
+    from nerfvo_method.dataset_export import KeyframeDigest
 
 RUN_FOLDER = "nerfvo"
 """The nerfvo run's folder inside OUT (config.yml, keyframes, trajectories: ns-viewer and nerfvo-eval read it)."""
@@ -124,8 +125,8 @@ class _Outcome:
     """The stop signal's exit status, or None."""
     stream: Optional[FrameStream] = None
     """The frame stream where it was opened already, else None."""
-    keyframes: Optional[list] = None
-    """The run's keyframes where they were read already, else None."""
+    digest: Optional[KeyframeDigest] = None
+    """The digest of the run's keyframes where it was made already, else None."""
     images_written: dict = field(default_factory=dict)
     """The (width, height) of each stream position whose dataset images were written during the tracking."""
 
@@ -138,8 +139,7 @@ def _track_only(args: ProcessArgs, console) -> _Outcome:
     from nerfvo_method.dataset_images import FrameImageWriter
     from nerfvo_method.frontend.standalone import MIN_KEYFRAMES, run_frontend
     from nerfvo_method.resume import unfinished_tracking
-    from nerfvo_method.frontend.keyframe_files import read_keyframes
-    from nerfvo_method.manhattan import scene_planes
+    from nerfvo_method.dataset_export import run_digest
     from nerfvo_method.scene_transform import SCENE_TRANSFORM, SceneTransform
     from tracker.signals import exit_code
 
@@ -161,17 +161,17 @@ def _track_only(args: ProcessArgs, console) -> _Outcome:
             written = {} if images is None else images.stop()
     except DataError as err:
         raise SystemExit(f"nerfvo-process: {err}") from None
-    keyframes = None  # read once here where finished, else by the dataset's writing (which names what is missing)
+    digest = None  # made once here where finished, else by the dataset's writing (which names what is missing)
     if run.world_from_cam is not None:  # finished: a later --refine N replays this tracking (the dataparser's replay)
-        keyframes = read_keyframes(run_dir)
-        rotation = scene_planes(keyframes).rotation if args.orientation == "planes" else None
+        digest = run_digest(run_dir)
+        rotation = digest.planes.frame().rotation if args.orientation == "planes" else None
         SceneTransform.from_cameras(run.world_from_cam, scene_extent=run.median_patch_depth, rotation=rotation).save(
             run_dir / SCENE_TRANSFORM)
     if run.signum is not None:
         console.print("nerfvo-process: stopped; writing the dataset from what was tracked so far")
     if run.failure is not None and run.keyframes < MIN_KEYFRAMES:
         raise SystemExit(f"nerfvo-process: {run.failure}; no dataset written (the tracking is in {run_dir})")
-    return _Outcome(run_dir, run.failure, None if run.signum is None else exit_code(run.signum), stream, keyframes,
+    return _Outcome(run_dir, run.failure, None if run.signum is None else exit_code(run.signum), stream, digest,
                     written)
 
 
@@ -213,7 +213,7 @@ def _write(args: ProcessArgs, outcome: _Outcome, started: float, console) -> Pat
                 from None
     try:
         path = export_dataset(run_dir, args.output_dir, "refined" if args.refine > 0 else "tracking", args.frames,
-                              stream=stream, orientation=args.orientation, keyframes=outcome.keyframes,
+                              stream=stream, orientation=args.orientation, digest=outcome.digest,
                               images_written=outcome.images_written)
     except OSError as err:
         raise SystemExit(f"nerfvo-process: {err}") from None

@@ -24,6 +24,10 @@ from tracker.events import KeyframeEvent
 from tracker.keyframe import Keyframe
 
 LOGGER = logging.getLogger("nerfvo.geometry")
+IMAGES_KEPT = 8
+"""Keyframe images the stage holds beyond those of the keyframes waiting for their prior (`forget_images`): stereo
+matches mostly against the keyframes nearest in time."""
+_NO_IMAGE = np.zeros((0, 0, 3), np.uint8)
 
 
 @dataclass
@@ -107,6 +111,8 @@ class DenseStage:
         """The keyframes each computed multi-view stereo prior was matched against."""
         self.provisional: set[int] = set()
         """Keyframes whose prior was computed before `lookahead` newer keyframes lay at `min_baseline` from them."""
+        self._reload: Optional[Callable[[int], np.ndarray]] = None
+        """Reads back the image of a keyframe whose image was dropped (`forget_images`)."""
 
     @property
     def lookahead(self) -> int:
@@ -187,7 +193,20 @@ class DenseStage:
 
     def view(self, k: int) -> Keyframe:
         """Keyframe k at the tracker's latest pose and patch depths."""
-        return replace(self.events[k].as_keyframe(), world_from_cam=self.poses[k], patch_depth=self.patch_depth[k])
+        view = replace(self.events[k].as_keyframe(), world_from_cam=self.poses[k], patch_depth=self.patch_depth[k])
+        if view.image.size == 0:
+            view = replace(view, image=self._reload(k))
+        return view
+
+    def forget_images(self, reload: Callable[[int], np.ndarray]) -> None:
+        """Drops the images of the keyframes that have had their prior (the caller has stored them: `reload(k)`
+        reads one back where stereo matches against it again), but the newest `IMAGES_KEPT`, so that the stage's
+        memory does not grow with the keyframes."""
+        self._reload = reload
+        done = [k for k in sorted(self.events) if k not in self.pending]
+        for k in done[: max(len(done) - IMAGES_KEPT, 0)]:
+            if self.events[k].image.size:
+                self.events[k] = replace(self.events[k], image=_NO_IMAGE)
 
     def rescales(self, frame_indices) -> list[tuple[int, float, np.ndarray]]:
         """(keyframe, factor, its current patch depths) for each of these keyframes whose computed prior no longer

@@ -13,7 +13,9 @@ from __future__ import annotations
 import os
 import threading
 import zipfile
+from collections import deque
 from pathlib import Path
+from typing import Iterator
 
 import cv2
 import numpy as np
@@ -70,11 +72,13 @@ class KeyframeWriter:
         self.folder.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
 
-    def write(self, keyframe: Keyframe) -> None:
+    def write(self, keyframe: Keyframe, image: bool = True) -> None:
+        """Writes the keyframe's files; `image=False`: its .npz alone (its prior changed; the image is written)."""
         stem = self.folder / f"{keyframe.frame_index:06d}"
-        bgr = cv2.cvtColor(keyframe.image, cv2.COLOR_RGB2BGR)
-        if not cv2.imwrite(str(stem.with_suffix(".png")), bgr):
-            raise OSError(f"{stem.with_suffix('.png')}: could not write the keyframe's image")
+        if image:
+            bgr = cv2.cvtColor(keyframe.image, cv2.COLOR_RGB2BGR)
+            if not cv2.imwrite(str(stem.with_suffix(".png")), bgr):
+                raise OSError(f"{stem.with_suffix('.png')}: could not write the keyframe's image")
         arrays = dict(frame_index=keyframe.frame_index, timestamp=keyframe.timestamp, intrinsics=keyframe.intrinsics,
                       world_from_cam=keyframe.world_from_cam, patch_uv=keyframe.patch_uv,
                       patch_depth=keyframe.patch_depth)
@@ -83,6 +87,20 @@ class KeyframeWriter:
             arrays.update(depth=prior.depth.astype(np.float16), depth_confidence=prior.depth_confidence,
                           normal=prior.normal.astype(np.float16), normal_confidence=prior.normal_confidence)
         save_npz(stem.with_suffix(".npz"), arrays)
+
+    def rescale_depth(self, frame_index: int, factor: float, patch_depth: np.ndarray) -> None:
+        """Multiplies the prior depth in a keyframe's .npz by `factor` and records its new patch depths (the tracker
+        moved them), where no store holds the prior."""
+        path = self.folder / f"{frame_index:06d}.npz"
+        try:
+            with np.load(path) as data:
+                arrays = {name: data[name] for name in data.files}
+        except (OSError, ValueError) as err:
+            raise OSError(f"{path}: the keyframe's file cannot be read back to rescale its depth ({err})") from None
+        if "depth" in arrays:
+            arrays["depth"] = (arrays["depth"].astype(np.float32) * np.float32(factor)).astype(np.float16)
+        arrays["patch_depth"] = np.asarray(patch_depth)
+        save_npz(path, arrays)
 
     def write_poses(self, frame_index: np.ndarray, timestamps: np.ndarray, world_from_cam: np.ndarray,
                     name: str = "keyframes.txt") -> None:
@@ -95,23 +113,41 @@ def has_keyframes(run_dir: Path) -> bool:
 
 
 def read_keyframes(run_dir: Path) -> list[Keyframe]:
-    """The keyframes of a run, in slot order, at the poses of its keyframe table. The files are read on a few
-    threads (OpenCV's decoding and zlib's inflation release the interpreter lock): 26 keyframes of 1920x1440 took
-    5.3 s one after another at the end of a run."""
+    """The keyframes of a run, in slot order, at the poses of its keyframe table (`iter_keyframes`, all held)."""
+    return list(iter_keyframes(run_dir))
+
+
+def iter_keyframes(run_dir: Path, ahead: int = 4) -> Iterator[Keyframe]:
+    """The keyframes of a run one at a time, in slot order, at the poses of its keyframe table; at most `ahead` are
+    read in advance, on as many threads (OpenCV's decoding and zlib's inflation release the interpreter lock: 26
+    keyframes of 1920x1440 took 5.3 s one after another), so that a long run's keyframes are never all held."""
     from concurrent.futures import ThreadPoolExecutor
 
     run_dir = Path(run_dir)
     frames, _, poses = read_pose_table(run_dir / "keyframes.txt")
-    with ThreadPoolExecutor(max_workers=min(4, os.cpu_count() or 1)) as pool:
-        return list(pool.map(lambda k, pose: read_keyframe(run_dir, int(k), pose), frames, poses))
+    with ThreadPoolExecutor(max_workers=max(1, min(ahead, os.cpu_count() or 1))) as pool:
+        pending: deque = deque()
+        for k, pose in zip(frames, poses):
+            pending.append(pool.submit(read_keyframe, run_dir, int(k), pose))
+            if len(pending) >= ahead:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
+
+
+def read_keyframe_image(run_dir: Path, k: int) -> np.ndarray:
+    """(H, W, 3) uint8 RGB: the image of the keyframe of stream position `k` in `run_dir`/keyframes."""
+    path = Path(run_dir) / "keyframes" / f"{k:06d}.png"
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise ValueError(f"{path}: missing or unreadable keyframe image")
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
 def read_keyframe(run_dir: Path, k: int, world_from_cam: np.ndarray) -> Keyframe:
     """The keyframe of stream position `k` from its files in `run_dir`/keyframes, at the pose `world_from_cam`."""
     stem = Path(run_dir) / "keyframes" / f"{k:06d}"
-    image = cv2.imread(str(stem.with_suffix(".png")), cv2.IMREAD_COLOR)
-    if image is None:
-        raise ValueError(f"{stem.with_suffix('.png')}: missing or unreadable keyframe image")
+    image = read_keyframe_image(run_dir, k)
     try:
         data = np.load(stem.with_suffix(".npz"))
     except (OSError, ValueError) as err:
@@ -120,5 +156,5 @@ def read_keyframe(run_dir: Path, k: int, world_from_cam: np.ndarray) -> Keyframe
     if "depth" in data:
         prior = DensePrior(data["depth"].astype(np.float32), data["depth_confidence"],
                            data["normal"].astype(np.float32), data["normal_confidence"])
-    return Keyframe(k, float(data["timestamp"]), cv2.cvtColor(image, cv2.COLOR_BGR2RGB), data["intrinsics"],
+    return Keyframe(k, float(data["timestamp"]), image, data["intrinsics"],
                     world_from_cam, data["patch_uv"], data["patch_depth"], prior)

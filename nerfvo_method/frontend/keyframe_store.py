@@ -2,7 +2,9 @@
 
 Fixed capacity (nerfstudio sizes the appearance embedding and the camera optimizer once), slots filled in arrival
 order, thread-safe: the dense-geometry thread inserts keyframes and overwrites the poses that the tracker's window
-still optimises while the trainer samples rays from the active slots."""
+still optimises while the trainer samples rays from the active slots. Without a trainer (`pixels=False`: the front
+end alone, whose keyframes live in their files) it holds no image or prior, only each keyframe's pose and patches,
+so that its memory does not grow with the frames' size times the keyframes."""
 
 from __future__ import annotations
 
@@ -44,25 +46,33 @@ class StoreClosed(RuntimeError):
     """Raised to a waiting reader when the producer failed."""
 
 
-class KeyframeStore:
-    """Preallocated buffers for `capacity` keyframes of one image size (untouched slots cost no memory)."""
+NO_IMAGE = np.zeros((0, 0, 3), np.uint8)
+"""The image of a keyframe record in a store without pixels (the image is in the keyframe's file)."""
 
-    def __init__(self, capacity: int, height: int, width: int):
+
+class KeyframeStore:
+    """Preallocated buffers for `capacity` keyframes of one image size (untouched slots cost no memory); with
+    `pixels=False` none: the images and priors are left to the keyframes' files."""
+
+    def __init__(self, capacity: int, height: int, width: int, pixels: bool = True):
         if capacity < 1:
             raise ValueError(f"a keyframe store needs a capacity of at least 1, got {capacity}")
         self.capacity, self.height, self.width = capacity, height, width
-        self.images = torch.empty((capacity, height, width, 3), dtype=torch.uint8)
-        self.depth = torch.empty((capacity, height, width), dtype=torch.float32)
-        self.depth_mask = torch.empty((capacity, height, width), dtype=torch.bool)
-        self.normal_cam = torch.empty((capacity, height, width, 3), dtype=torch.float16)
-        self.normal_mask = torch.empty((capacity, height, width), dtype=torch.bool)
+        self.pixels = pixels
+        """False: no image or prior is held (`sample`, `image` and `prior` refuse)."""
+        n = capacity if pixels else 0
+        self.images = torch.empty((n, height, width, 3), dtype=torch.uint8)
+        self.depth = torch.empty((n, height, width), dtype=torch.float32)
+        self.depth_mask = torch.empty((n, height, width), dtype=torch.bool)
+        self.normal_cam = torch.empty((n, height, width, 3), dtype=torch.float16)
+        self.normal_mask = torch.empty((n, height, width), dtype=torch.bool)
         self.world_from_cam = np.full((capacity, 4, 4), np.nan)
         self.frame_index = np.full(capacity, -1, np.int64)
         self.timestamps = np.full(capacity, np.nan)
         self.in_window = np.zeros(capacity, bool)
         self.keyframes: list[Keyframe] = []
-        """What each slot was inserted with, its image a view of the buffer and its prior left in the buffers (so
-        that nothing is held twice)."""
+        """What each slot was inserted with, its image a view of the buffer (`NO_IMAGE` without pixels) and its
+        prior left in the buffers (so that nothing is held twice)."""
         self.pose_version = 0
         """Incremented whenever a pose changes (readers re-sync their cameras when it moves)."""
         self.finished = False
@@ -86,13 +96,15 @@ class KeyframeStore:
             slot = self._count
             if slot >= self.capacity:
                 raise ValueError(f"the keyframe store is full ({self.capacity} keyframes)")
-            self.images[slot] = torch.from_numpy(np.ascontiguousarray(keyframe.image))
-            self._write_prior(slot, keyframe.prior)
+            if self.pixels:
+                self.images[slot] = torch.from_numpy(np.ascontiguousarray(keyframe.image))
+                self._write_prior(slot, keyframe.prior)
             self.world_from_cam[slot] = keyframe.world_from_cam
             self.frame_index[slot] = keyframe.frame_index
             self.timestamps[slot] = keyframe.timestamp
             self.in_window[slot] = in_window
-            self.keyframes.append(replace(keyframe, image=self.images[slot].numpy(), prior=None))
+            self.keyframes.append(replace(keyframe, image=self.images[slot].numpy() if self.pixels else NO_IMAGE,
+                                          prior=None))
             self._slot_of[keyframe.frame_index] = slot
             self._count = slot + 1
             self.pose_version += 1
@@ -120,25 +132,27 @@ class KeyframeStore:
         return changed
 
     def rescale_prior_depth(self, frame_index: int, factor: float, patch_depth: np.ndarray) -> bool:
-        """Multiplies a keyframe's prior depth by `factor` (the tracker moved its patch depths, now `patch_depth`);
-        False where the keyframe is not in the store."""
+        """Multiplies a keyframe's prior depth by `factor` (the tracker moved its patch depths, now `patch_depth`;
+        without pixels only the latter is recorded); False where the keyframe is not in the store."""
         with self._changed:
             slot = self._slot_of.get(int(frame_index))
             if slot is None:
                 return False
-            self.depth[slot] *= factor
+            if self.pixels:
+                self.depth[slot] *= factor
             self.keyframes[slot] = replace(self.keyframes[slot], patch_depth=np.asarray(patch_depth).copy())
             self._changed.notify_all()
         return True
 
     def replace_prior(self, frame_index: int, prior: DensePrior, patch_depth: np.ndarray) -> bool:
-        """Puts a keyframe's prior computed again (standing on `patch_depth`) in place of its old one; False where
-        the keyframe is not in the store."""
+        """Puts a keyframe's prior computed again (standing on `patch_depth`) in place of its old one (without pixels
+        only the latter is recorded); False where the keyframe is not in the store."""
         with self._changed:
             slot = self._slot_of.get(int(frame_index))
             if slot is None:
                 return False
-            self._write_prior(slot, prior)
+            if self.pixels:
+                self._write_prior(slot, prior)
             self.keyframes[slot] = replace(self.keyframes[slot], patch_depth=np.asarray(patch_depth).copy())
             self._changed.notify_all()
         return True
@@ -158,6 +172,7 @@ class KeyframeStore:
 
     def prior(self, slot: int) -> DensePrior:
         """A copy of a slot's current prior, from the buffers."""
+        self._need_pixels()
         with self._changed:
             return DensePrior(
                 depth=self.depth[slot].numpy().copy(), depth_confidence=self.depth_mask[slot].numpy().copy(),
@@ -207,6 +222,7 @@ class KeyframeStore:
 
     def sample(self, num_rays: int, generator: torch.Generator, slots: Optional[torch.Tensor] = None) -> RaySample:
         """Pixels drawn uniformly from the active keyframes (or from the given slots)."""
+        self._need_pixels()
         with self._changed:
             self.raise_if_failed()
             if self._count == 0:
@@ -228,6 +244,12 @@ class KeyframeStore:
 
     def image(self, slot: int) -> torch.Tensor:
         """(H, W, 3) float image of a slot, in [0, 1]."""
+        self._need_pixels()
         if not 0 <= slot < self._count:
             raise IndexError(f"slot {slot} is not active ({self._count} keyframes)")
         return self.images[slot].float() / 255.0
+
+    def _need_pixels(self) -> None:
+        if not self.pixels:
+            raise RuntimeError("this keyframe store holds no pixels (the front end without a trainer: they are in "
+                               "the keyframes' files)")

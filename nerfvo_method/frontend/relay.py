@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Optional
 import numpy as np
 
 from nerfvo_method.dense.stage import DenseStage
-from nerfvo_method.frontend.keyframe_files import KeyframeWriter
+from nerfvo_method.frontend.keyframe_files import KeyframeWriter, read_keyframe_image
 from nerfvo_method.frontend.keyframe_store import KeyframeStore
 from tracker.config import TrackerConfig
 from tracker.events import KeyframeEvent, TrackingLost
@@ -226,6 +226,7 @@ class Frontend:
                 self._insert(k)
             for k in self.stage.upgrades(final=final):
                 self._upgrade(k)
+            self.stage.forget_images(self._image_file)
             if final:
                 if not failed:
                     self.store.finish()
@@ -241,7 +242,10 @@ class Frontend:
         files are rewritten once it has left the window (its depths are final then) or at the end."""
         for k, factor, patch_depth in self.stage.rescales(window):
             if self.store.rescale_prior_depth(k, factor, patch_depth):
-                self._rescaled.add(k)
+                if not self.store.pixels:  # the prior is in the keyframe's file alone
+                    self.writer.rescale_depth(k, factor, patch_depth)
+                else:
+                    self._rescaled.add(k)
                 self.priors_rescaled += 1
                 LOGGER.debug("keyframe %d: prior depth rescaled by %.3f", k, factor)
         inside = set(map(int, window))
@@ -250,8 +254,12 @@ class Frontend:
     def _rewrite(self, frame_indices) -> None:
         for k in frame_indices:
             slot = self.store.slot_of(k)
-            self.writer.write(replace(self.store.keyframes[slot], prior=self.store.prior(slot)))
+            self.writer.write(replace(self.store.keyframes[slot], prior=self.store.prior(slot)), image=False)
             self._rescaled.discard(k)
+
+    def _image_file(self, k: int) -> np.ndarray:
+        """Keyframe k's image, read back from its file (the dense stage keeps the newest keyframes' alone)."""
+        return read_keyframe_image(self.run_dir, k)
 
     def _insert(self, k: int) -> None:
         prior = self.stage.prior(k)
@@ -267,7 +275,10 @@ class Frontend:
         if prior is None or not self.store.replace_prior(k, prior, self.stage.patch_depth[k]):
             return
         self.priors_recomputed += 1
-        self._rewrite([k])  # (its files hold the store's prior now, a rescale pending for them too)
+        if self.store.pixels:
+            self._rewrite([k])  # (its files hold the store's prior now, a rescale pending for them too)
+        else:
+            self.writer.write(replace(self.store.keyframes[self.store.slot_of(k)], prior=prior), image=False)
         LOGGER.debug("keyframe %d: prior computed again against keyframes %s", k, self.stage.matched.get(k))
 
     def _write_poses(self) -> None:

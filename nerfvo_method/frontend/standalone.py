@@ -68,7 +68,8 @@ def run_frontend(stream: FrameStream, tracker: TrackerConfig, dense: DenseStageC
     # What the imports made (torch's modules) lives as long as the process: frozen, Python's collections and its
     # clean-up at exit do not walk it (0.6 s of a 10 s run at exit here).
     gc.freeze()
-    store = KeyframeStore(len(stream), stream.intrinsics.height, stream.intrinsics.width)
+    # no trainer samples its pixels: the keyframes' images and priors are in their files
+    store = KeyframeStore(len(stream), stream.intrinsics.height, stream.intrinsics.width, pixels=False)
     frontend = Frontend(stream, tracker, stage, store, run_dir, started=started)
     signum = None
     try:

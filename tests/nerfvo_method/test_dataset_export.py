@@ -21,10 +21,10 @@ def test_a_second_export_leaves_only_what_its_transforms_list(tmp_path):
     """Frames 0-5 with depth, then frames 0, 2, 4 without: the images and depths of the first that the second does
     not list are removed, a file of the user's own is kept."""
     out = tmp_path / "dataset"
-    write_dataset(out, [20.0, 20.0, 12.0, 8.0], _frames(range(6), True), keyframes=[])
+    write_dataset(out, [20.0, 20.0, 12.0, 8.0], _frames(range(6), True))
     assert len(list((out / "depth").glob("*.png"))) == 6 == len(list((out / "images_4").glob("*.png")))
     (out / "images" / "notes.png").write_bytes(b"the user's")
-    write_dataset(out, [20.0, 20.0, 12.0, 8.0], _frames([0, 2, 4], False), keyframes=[])
+    write_dataset(out, [20.0, 20.0, 12.0, 8.0], _frames([0, 2, 4], False))
     listed = {f["file_path"] for f in json.loads((out / "transforms.json").read_text())["frames"]}
     assert listed == {f"images/frame_{p:06d}.png" for p in (0, 2, 4)}
     for folder in ("images", "images_2", "images_4"):
@@ -68,7 +68,7 @@ def test_images_written_during_tracking_make_the_same_dataset(tiny_sequence, tmp
     for out, images_written in ((tmp_path / "during", written), (tmp_path / "after", {})):
         frames = [DatasetFrame(p, 0.1 * p, np.eye(4), None if p in images_written else stream.image(p),
                                source=copyable_source(stream, p)) for p in range(0, len(stream), 2)]
-        write_dataset(out, intrinsics, frames, keyframes=[], images_written=images_written, suffix=writer.suffix)
+        write_dataset(out, intrinsics, frames, images_written=images_written, suffix=writer.suffix)
     files = sorted(p.relative_to(tmp_path / "after") for p in (tmp_path / "after").rglob("*") if p.is_file())
     assert len(files) == 1 + 3 * len(written)
     assert files == sorted(p.relative_to(tmp_path / "during") for p in (tmp_path / "during").rglob("*") if p.is_file())
