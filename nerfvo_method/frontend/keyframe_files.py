@@ -14,8 +14,9 @@ import os
 import threading
 import zipfile
 from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import Iterator
+from typing import Iterator, Optional
 
 import cv2
 import numpy as np
@@ -64,16 +65,77 @@ def read_pose_table(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 class KeyframeWriter:
-    """Writes each keyframe once, and the pose table whenever asked (called from the dense-geometry thread)."""
+    """Writes each keyframe once (its .npz again where its prior changes), and the pose table whenever asked (called
+    from the dense-geometry thread). With `background`, the files are written on a thread of their own, in the order
+    asked (a keyframe's files before any later pose table, so that the table never lists a keyframe without them),
+    at most `in_flight` jobs behind; a failed write is raised by the next call or by `flush`."""
 
-    def __init__(self, run_dir: Path):
+    def __init__(self, run_dir: Path, background: bool = False, in_flight: int = 4):
         self.run_dir = Path(run_dir)
         self.folder = self.run_dir / "keyframes"
         self.folder.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="nerfvo-keyframe-files") if background else None
+        self._room = threading.BoundedSemaphore(max(1, in_flight))
+        self._jobs: deque[Future] = deque()
+        self._last: dict[int, Future] = {}
+        """The last job that writes each keyframe's files."""
 
     def write(self, keyframe: Keyframe, image: bool = True) -> None:
         """Writes the keyframe's files; `image=False`: its .npz alone (its prior changed; the image is written)."""
+        self._run(keyframe.frame_index, self._write, keyframe, image)
+
+    def rescale_depth(self, frame_index: int, factor: float, patch_depth: np.ndarray) -> None:
+        """Multiplies the prior depth in a keyframe's .npz by `factor` and records its new patch depths (the tracker
+        moved them), where no store holds the prior."""
+        self._run(frame_index, self._rescale_depth, frame_index, factor, np.array(patch_depth))
+
+    def write_poses(self, frame_index: np.ndarray, timestamps: np.ndarray, world_from_cam: np.ndarray,
+                    name: str = "keyframes.txt") -> None:
+        self._run(None, self._write_poses, np.array(frame_index), np.array(timestamps), np.array(world_from_cam), name)
+
+    def read_image(self, frame_index: int) -> np.ndarray:
+        """A keyframe's image read back from its file, once the writes asked for so far have made it."""
+        with self._lock:
+            job = self._last.get(int(frame_index))
+        if job is not None:
+            job.result()
+        return read_keyframe_image(self.run_dir, int(frame_index))
+
+    def flush(self) -> None:
+        """Waits for every write asked for; raises the first that failed."""
+        while True:
+            with self._lock:
+                if not self._jobs:
+                    return
+                job = self._jobs.popleft()
+            job.result()
+
+    def _run(self, frame_index: Optional[int], work, *args) -> None:
+        if self._pool is None:
+            work(*args)
+            return
+        self._raise_failed()
+        self._room.acquire()
+        try:
+            job = self._pool.submit(work, *args)
+        except BaseException:
+            self._room.release()
+            raise
+        job.add_done_callback(lambda _: self._room.release())
+        with self._lock:
+            self._jobs.append(job)
+            if frame_index is not None:
+                self._last[int(frame_index)] = job
+
+    def _raise_failed(self) -> None:
+        with self._lock:
+            while self._jobs and self._jobs[0].done():
+                job = self._jobs.popleft()
+                if job.exception() is not None:
+                    raise job.exception()
+
+    def _write(self, keyframe: Keyframe, image: bool) -> None:
         stem = self.folder / f"{keyframe.frame_index:06d}"
         if image:
             bgr = cv2.cvtColor(keyframe.image, cv2.COLOR_RGB2BGR)
@@ -88,9 +150,7 @@ class KeyframeWriter:
                           normal=prior.normal.astype(np.float16), normal_confidence=prior.normal_confidence)
         save_npz(stem.with_suffix(".npz"), arrays)
 
-    def rescale_depth(self, frame_index: int, factor: float, patch_depth: np.ndarray) -> None:
-        """Multiplies the prior depth in a keyframe's .npz by `factor` and records its new patch depths (the tracker
-        moved them), where no store holds the prior."""
+    def _rescale_depth(self, frame_index: int, factor: float, patch_depth: np.ndarray) -> None:
         path = self.folder / f"{frame_index:06d}.npz"
         try:
             with np.load(path) as data:
@@ -99,13 +159,12 @@ class KeyframeWriter:
             raise OSError(f"{path}: the keyframe's file cannot be read back to rescale its depth ({err})") from None
         if "depth" in arrays:
             arrays["depth"] = (arrays["depth"].astype(np.float32) * np.float32(factor)).astype(np.float16)
-        arrays["patch_depth"] = np.asarray(patch_depth)
+        arrays["patch_depth"] = patch_depth
         save_npz(path, arrays)
 
-    def write_poses(self, frame_index: np.ndarray, timestamps: np.ndarray, world_from_cam: np.ndarray,
-                    name: str = "keyframes.txt") -> None:
-        with self._lock:
-            write_pose_table(self.run_dir / name, frame_index, timestamps, world_from_cam)
+    def _write_poses(self, frame_index: np.ndarray, timestamps: np.ndarray, world_from_cam: np.ndarray,
+                     name: str) -> None:
+        write_pose_table(self.run_dir / name, frame_index, timestamps, world_from_cam)
 
 
 def has_keyframes(run_dir: Path) -> bool:
@@ -121,8 +180,6 @@ def iter_keyframes(run_dir: Path, ahead: int = 4) -> Iterator[Keyframe]:
     """The keyframes of a run one at a time, in slot order, at the poses of its keyframe table; at most `ahead` are
     read in advance, on as many threads (OpenCV's decoding and zlib's inflation release the interpreter lock: 26
     keyframes of 1920x1440 took 5.3 s one after another), so that a long run's keyframes are never all held."""
-    from concurrent.futures import ThreadPoolExecutor
-
     run_dir = Path(run_dir)
     frames, _, poses = read_pose_table(run_dir / "keyframes.txt")
     with ThreadPoolExecutor(max_workers=max(1, min(ahead, os.cpu_count() or 1))) as pool:

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Optional
 import numpy as np
 
 from nerfvo_method.dense.stage import DenseStage
-from nerfvo_method.frontend.keyframe_files import KeyframeWriter, read_keyframe_image
+from nerfvo_method.frontend.keyframe_files import KeyframeWriter
 from nerfvo_method.frontend.keyframe_store import KeyframeStore
 from tracker.config import TrackerConfig
 from tracker.events import KeyframeEvent, TrackingLost
@@ -74,7 +74,8 @@ class Frontend:
         self._started = started
         self.run_dir = Path(run_dir)
         self.fps = fps
-        self.writer = KeyframeWriter(self.run_dir)
+        self.writer = KeyframeWriter(self.run_dir, background=True)
+        """The keyframes' files, written beside the dense thread's stereo."""
         self._rescaled: set[int] = set()
         """Keyframes whose prior was rescaled since their files were written (the dense thread's own)."""
         self.priors_rescaled = 0
@@ -232,6 +233,7 @@ class Frontend:
                     self.store.finish()
                 self._rewrite(list(self._rescaled))
                 self._write_poses()
+                self.writer.flush()
                 if failed:
                     raise item.error  # (`_guard` records it and fails the store)
                 self.done.set()
@@ -259,7 +261,7 @@ class Frontend:
 
     def _image_file(self, k: int) -> np.ndarray:
         """Keyframe k's image, read back from its file (the dense stage keeps the newest keyframes' alone)."""
-        return read_keyframe_image(self.run_dir, k)
+        return self.writer.read_image(k)
 
     def _insert(self, k: int) -> None:
         prior = self.stage.prior(k)

@@ -164,3 +164,31 @@ def test_the_digest_of_keyframes_is_what_the_whole_list_gives():
     without = KeyframeDigest.of([*keyframes[:3], _keyframe(9, rng, prior=False)])
     assert not without.with_depth and without.planes.normals() is None
     assert KeyframeDigest.of([]) is None
+
+
+def test_the_background_writer_keeps_the_order_asked_and_raises_a_failed_write(tmp_path, monkeypatch):
+    """A read of a keyframe's image waits for its write; the pose table follows the files written before it; a
+    write that failed is raised by `flush`, naming the file."""
+    import time
+
+    rng = np.random.default_rng(5)
+    keyframes = [_keyframe(k, rng) for k in (3, 8)]
+    real_save = keyframe_files.save_npz
+
+    def slow_save(path, arrays, *args):
+        time.sleep(0.6)
+        real_save(path, arrays, *args)
+
+    monkeypatch.setattr(keyframe_files, "save_npz", slow_save)
+    writer = KeyframeWriter(tmp_path, background=True, in_flight=2)
+    for keyframe in keyframes:
+        writer.write(keyframe)
+    writer.write_poses(np.array([3, 8]), np.zeros(2), np.stack([k.world_from_cam for k in keyframes]))
+    assert not (tmp_path / "keyframes.txt").exists()  # still behind the slow .npz writes
+    assert np.array_equal(writer.read_image(8), keyframes[1].image)
+    writer.flush()
+    assert [k.frame_index for k in read_keyframes(tmp_path)] == [3, 8]
+    monkeypatch.setattr(keyframe_files.cv2, "imwrite", lambda *args: False)
+    writer.write(_keyframe(12, rng))
+    with pytest.raises(OSError, match="000012.png"):
+        writer.flush()
