@@ -110,8 +110,17 @@ class Frontend:
         self._stop.set()
 
     def join(self, timeout: Optional[float] = None) -> None:
+        """Waits for both threads and, where they have ended, for the keyframe files asked for (a stopped dense
+        thread leaves its last writes running); a failed write becomes the front end's error."""
         for thread in self._threads:
             thread.join(timeout)
+        if any(thread.is_alive() for thread in self._threads):
+            return
+        try:
+            self.writer.flush()
+        except Exception as err:  # noqa: BLE001 - reported as the run's failure, with the file it names
+            if self.error is None:
+                self.error = err
 
     def raise_if_failed(self) -> None:
         if self.error is not None:
