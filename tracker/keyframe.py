@@ -9,6 +9,10 @@ from typing import Any, Optional
 import numpy as np
 
 
+NO_IMAGE = np.zeros((0, 0, 3), np.uint8)
+"""The image of a keyframe record that does not hold its image (it is in the keyframe's file)."""
+
+
 @dataclass(frozen=True)
 class Keyframe:
     """One keyframe."""
@@ -18,7 +22,7 @@ class Keyframe:
     timestamp: float
     """The frame's timestamp (seconds, as the dataset gives it)."""
     image: np.ndarray
-    """(H, W, 3) uint8 RGB."""
+    """(H, W, 3) uint8 RGB (`NO_IMAGE` where the record does not hold it)."""
     intrinsics: np.ndarray
     """(4,) fx fy cx cy at the image's size."""
     world_from_cam: np.ndarray

@@ -21,13 +21,12 @@ from nerfvo_method.dense.backends.sparse import BACKEND as SPARSE
 from nerfvo_method.dense.priors import DensePrior
 from nerfvo_method.dense.registry import BackendChoice, backend
 from tracker.events import KeyframeEvent
-from tracker.keyframe import Keyframe
+from tracker.keyframe import NO_IMAGE, Keyframe
 
 LOGGER = logging.getLogger("nerfvo.geometry")
 IMAGES_KEPT = 8
 """Keyframe images the stage holds beyond those of the keyframes waiting for their prior (`forget_images`): stereo
 matches mostly against the keyframes nearest in time."""
-_NO_IMAGE = np.zeros((0, 0, 3), np.uint8)
 
 
 @dataclass
@@ -206,7 +205,7 @@ class DenseStage:
         done = [k for k in sorted(self.events) if k not in self.pending]
         for k in done[: max(len(done) - IMAGES_KEPT, 0)]:
             if self.events[k].image.size:
-                self.events[k] = replace(self.events[k], image=_NO_IMAGE)
+                self.events[k] = replace(self.events[k], image=NO_IMAGE)
 
     def rescales(self, frame_indices) -> list[tuple[int, float, np.ndarray]]:
         """(keyframe, factor, its current patch depths) for each of these keyframes whose computed prior no longer

@@ -17,7 +17,7 @@ import torch
 from jaxtyping import Bool, Float, Int
 
 from nerfvo_method.dense.priors import DensePrior
-from tracker.keyframe import Keyframe
+from tracker.keyframe import NO_IMAGE, Keyframe
 
 
 @dataclass(frozen=True)
@@ -44,10 +44,6 @@ class RaySample:
 
 class StoreClosed(RuntimeError):
     """Raised to a waiting reader when the producer failed."""
-
-
-NO_IMAGE = np.zeros((0, 0, 3), np.uint8)
-"""The image of a keyframe record in a store without pixels (the image is in the keyframe's file)."""
 
 
 class KeyframeStore:

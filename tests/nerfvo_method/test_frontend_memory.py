@@ -17,10 +17,10 @@ from nerfvo_method.dense.priors import DensePrior
 from nerfvo_method.dense.stage import DenseStage, DenseStageConfig
 from nerfvo_method.frontend import keyframe_files
 from nerfvo_method.frontend.keyframe_files import KeyframeWriter, iter_keyframes, read_keyframe, read_keyframes
-from nerfvo_method.frontend.keyframe_store import NO_IMAGE, KeyframeStore
+from nerfvo_method.frontend.keyframe_store import KeyframeStore
 from nerfvo_method.manhattan import keyframe_normals, scene_planes
 from tracker.events import KeyframeEvent
-from tracker.keyframe import Keyframe
+from tracker.keyframe import NO_IMAGE, Keyframe
 
 H, W = 12, 16
 
