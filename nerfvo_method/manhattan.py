@@ -15,7 +15,7 @@ camera's, and nerfstudio's own orientation (the cameras' mean up to +z) leans by
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Iterable, Literal, Optional, Sequence
+from typing import Iterable, Literal, Optional
 
 import numpy as np
 
@@ -138,8 +138,11 @@ class PlaneEvidence:
         """None once a keyframe without a prior came: the patches' cloud decides then."""
         self._points: list[np.ndarray] = []
         self._poses: list[np.ndarray] = []
+        self._frame: Optional[ManhattanFrame] = None
+        """`frame()` of the keyframes added so far (the front end and the dataset's writing both ask for it)."""
 
     def add(self, keyframe) -> None:
+        self._frame = None
         self._poses.append(np.asarray(keyframe.world_from_cam, np.float64))
         self._points.append(keyframe.patch_points()[0])
         if keyframe.prior is None:
@@ -155,22 +158,16 @@ class PlaneEvidence:
         return np.concatenate(self._normals) if self._normals else None
 
     def frame(self) -> ManhattanFrame:
+        """The Manhattan frame of the keyframes added (computed once until another is added)."""
         if not self._poses:
             raise ValueError("no keyframes to find the scene's planes in")
-        normals = self.normals()
-        if normals is None:
-            points = np.concatenate(self._points)
-            normals = cloud_normals(points) if len(points) >= MIN_CLOUD_POINTS else np.zeros((0, 3))
-        return manhattan_frame(normals, cameras_up(np.stack(self._poses)))
-
-
-def keyframe_normals(keyframes: Sequence, per_keyframe: int = 4000, seed: int = 0) -> Optional[np.ndarray]:
-    """(N, 3) world normals of the keyframes' dense priors (confident pixels, at most `per_keyframe` each, drawn with
-    `seed`); None where a keyframe has no prior."""
-    evidence = PlaneEvidence(per_keyframe, seed)
-    for keyframe in keyframes:
-        evidence.add(keyframe)
-    return evidence.normals()
+        if self._frame is None:
+            normals = self.normals()
+            if normals is None:
+                points = np.concatenate(self._points)
+                normals = cloud_normals(points) if len(points) >= MIN_CLOUD_POINTS else np.zeros((0, 3))
+            self._frame = manhattan_frame(normals, cameras_up(np.stack(self._poses)))
+        return self._frame
 
 
 def cloud_normals(points: np.ndarray, neighbours: int = 20) -> np.ndarray:

@@ -18,7 +18,7 @@ from nerfvo_method.dense.stage import DenseStage, DenseStageConfig
 from nerfvo_method.frontend import keyframe_files
 from nerfvo_method.frontend.keyframe_files import KeyframeWriter, iter_keyframes, read_keyframe, read_keyframes
 from nerfvo_method.frontend.keyframe_store import KeyframeStore
-from nerfvo_method.manhattan import keyframe_normals, scene_planes
+from nerfvo_method.manhattan import scene_planes
 from tracker.events import KeyframeEvent
 from tracker.keyframe import NO_IMAGE, Keyframe
 
@@ -155,8 +155,8 @@ def test_the_digest_of_keyframes_is_what_the_whole_list_gives():
     expected_normals = np.concatenate([k.prior.normal[k.prior.normal_confidence].astype(np.float64)
                                        @ k.world_from_cam[:3, :3].T for k in keyframes])
     assert np.allclose(digest.planes.normals(), expected_normals)
-    assert np.allclose(keyframe_normals(keyframes), expected_normals)
     assert np.allclose(digest.planes.frame().rotation, scene_planes(keyframes).rotation)
+    assert digest.planes.frame() is digest.planes.frame()  # computed once for the front end and the dataset
     points, colours = digest.cloud()
     expected = [patch_points(k) for k in keyframes]
     assert np.array_equal(points, np.concatenate([p for p, _ in expected]))
