@@ -74,7 +74,8 @@ def main() -> None:
             keyframes = len(list((out / "nerfvo" / "keyframes").glob("*.npz")))
             sizes = " / ".join(f"{folder_mb(out / f):.0f}" for f in ("images", "images_2", "images_4"))
             print(f"| {args.size[0]}x{args.size[1]} H.264 | {len(stream)} | {run + 1} | {seconds:.1f} "
-                  f"| {memory.peak_mib:.0f} / {memory.peak_largest_mib:.0f} | {registered.sum()}/{len(registered)} | {keyframes} | {sizes} "
+                  f"| {memory.peak_mib:.0f} / {memory.peak_largest_mib:.0f} "
+                  f"| {registered.sum()}/{len(registered)} | {keyframes} | {sizes} "
                   f"| {score(gt, registered, np.asarray(poses))} |", flush=True)
 
 
